@@ -1,0 +1,112 @@
+"""``casmm verify``: the numbers Theorem 1 is made of for a gain set, three certificates, and the check
+of the theory against simulation (:func:`casmm.certificate.verify`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+ORDER = 40
+
+
+def load_gains(spec: str):
+    """``paper`` or a gains file written by :meth:`casmm.params.Gains.to_file` (one-line errors)."""
+    from casmm.cli import CliError
+    from casmm.params import Gains
+
+    if spec == "paper":
+        return Gains.paper(), {"source": "paper (Table 5)"}
+    try:
+        gains = Gains.from_file(spec)
+    except ValueError as exc:
+        raise CliError(str(exc).splitlines()[0]) from None
+    except IsADirectoryError:
+        raise CliError(f"gains file {spec}: is a folder, expected a JSON file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CliError(f"gains file {spec}: cannot be read ({exc.__class__.__name__})") from None
+    try:
+        prov = {k: v for k, v in json.loads(open(spec).read()).items() if k != "gains"}
+    except (ValueError, AttributeError, OSError):
+        prov = {}
+    return gains, {"source": spec, **prov}
+
+
+def parse_certificates(text: str) -> list[str]:
+    from casmm.certificate import CERTIFICATES
+    from casmm.cli import CliError
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in CERTIFICATES]
+    if bad or not names:
+        raise CliError(f"--certificates: unknown certificate(s) {bad or [text]}; expected a comma-separated "
+                       f"subset of {', '.join(CERTIFICATES)}")
+    return names
+
+
+def _summary(out: dict) -> str:
+    c29 = out["condition29"]
+    lines = [f"gains: {out['gains']}",
+             f"scenario: {out['scenario']['name']}",
+             f"condition (29) satisfied: {out['condition29_satisfied']} ({c29['reason']})",
+             f"k_required_29 for these alphas: {out['k_required_29']}",
+             f"lambda1 = {out['lambda1']:.4g}, lambda2 = {out['lambda2']:.4g} ({out['lambda_method']}, ball "
+             f"||z|| <= {out['lambda_ball_radius']:.3g})",
+             f"Nd_bar = {out['Nd_bar']:.4g} along the desired trajectory, {out['Nd_bar_at_z0']:.4g} on the ball of z(t0)",
+             f"rho(||z(t0)|| = {out['rho']['at_norm_z0']:.3g}) = {out['rho']['value']:.4g} ({out['rho']['method']}; "
+             f"sampled {out['rho']['sampled_value']:.4g}; a lower estimate), attained at t = "
+             f"{out['rho']['where'].get('t', float('nan')):.3f} s",
+             "certificates:"]
+    for name, c in out["certificates"].items():
+        lines.append(f"  {name:13s} valid={c['valid']!s:5s} domain_ok={c['domain_ok']!s:5s} eps1={c['eps1']} "
+                     f"eps2={c['eps2']} eps3={c['eps3']}  ({c['reason']})")
+    if out["simulation"] != "ok":
+        lines.append(f"simulation: {out['simulation']} (no check against simulation)")
+        return "\n".join(lines)
+    lines.append(f"simulated lim sup ||u_d - u|| (last quarter): {out['limsup_u_error']['limsup_tail']:.4g} m; "
+                 f"ratio to eps3: {out['simulated_ratio_to_eps3']}")
+    v = out["vdot_violations"]
+    lines.append("V' bound violations: " + ", ".join(f"{k}: {v[k]['count']}" for k in v))
+    ct = out["cross_term"]
+    lines.append(f"r'(A_aT)'(lambda_c - lambda_h): 0 off contact (max {ct['free_max_abs']:.3g}), up to "
+                 f"{ct['contact_max_abs']:.3g} in contact")
+    return "\n".join(lines)
+
+
+def _run(args) -> int:
+    from casmm.certificate import verify
+    from casmm.cli import CliError
+    from casmm.scenario import Scenario
+    from casmm.simulate import SimOptions
+
+    gains, prov = load_gains(args.gains)
+    certs = parse_certificates(args.certificates)
+    if args.samples < 100:
+        raise CliError(f"--samples: expected at least 100, got {args.samples}")
+    scenario = Scenario.preset(args.scenario)
+    progress = (lambda msg: print(f"casmm verify: {msg}", file=sys.stderr, flush=True)) if not args.quiet else None
+    out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
+                 seed=args.seed, options=SimOptions(substeps=args.substeps), progress=progress)
+    out["gains_provenance"] = prov
+    if args.json:
+        out.pop("curves", None) if not args.curves else None
+        print(json.dumps(out, indent=1))
+    else:
+        print(_summary(out))
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("verify", help="Lyapunov constants, condition (29), certificates and the check against "
+                                      "simulation for a gain set")
+    p.add_argument("--gains", default="paper", help="'paper' (Table 5) or a gains JSON file (Gains.to_file)")
+    p.add_argument("--scenario", default="paper-1", choices=["paper-1", "paper-2", "nominal"])
+    p.add_argument("--certificates", default="analytic,sdp,linear-exact",
+                   help="comma-separated subset of analytic, sdp, linear-exact")
+    p.add_argument("--samples", type=int, default=3000, help="sampled states for the bound constants")
+    p.add_argument("--no-optimize", action="store_true", help="skip the IPOPT refinement of the suprema")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per 1 ms step of the simulation")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--curves", action="store_true", help="with --json: include the bound curves")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_run)
