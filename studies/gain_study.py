@@ -1,0 +1,358 @@
+"""Gain study: what Theorem 1 guarantees for the paper's gains and for synthesised ones.
+
+    python studies/gain_study.py --out results [--quick]
+
+Writes ``gain_study.csv`` (one row per gain set x test condition: all Table 6 metrics, peak
+torque, condition (29), rho, every certificate's validity, eps3 and reason, the simulated
+lim sup against eps3), ``gain_study_pareto.csv`` (certified bound vs effort), ``gain_study.png``
+and ``gain_study.md``. Rows are appended as they finish and skipped on a rerun (resume); the
+tuned gains are cached in ``gain_study_tuned.json`` and the SLSQP ones are also written as the
+gains file ``tuned_gains.json`` (read by ``casmm simulate --gains`` and the engine study).
+Everything is seeded. ``gain_study_stamp.json`` holds a hash of the source the rows were computed
+with; when it differs from the current source, the cached rows are discarded and recomputed, so a
+code change never leaves stale numbers behind a resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from casmm.certificate import CERTIFICATES, verify
+from casmm.lyapunov import k_required_29
+from casmm.params import Gains
+from casmm.scenario import Scenario
+from casmm.synthesis import RobotProblem, pareto_front, tune_bound, tune_tracking
+
+SEED = 20220321
+#: Hand-picked moderate gains: |alpha| >= 1 so sigma > 0, k large enough that k dominates
+#: M_ST (alpha1 + alpha2) on the LTV grid (the linear-exact certificate's linear part decreases).
+MOONSHOT = Gains(k=(300.0, 300.0, 300.0), alpha1=(1.0, 1.0, 1.0), alpha2=(3.0, 3.0, 3.0), K_lambda=(12250.0,))
+
+FIELDS = ["case", "condition", "k", "alpha1", "alpha2", "K_lambda", "simulation", "substeps", "rmse_x", "rmse_y", "rmse_z",
+          "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "peak_tau", "tau0", "condition29",
+          "k_required_29", "sigma", "rho_z0", "rho_method", "rho_t", "norm_z0", "lambda1", "lambda2", "Nd_bar",
+          "limsup_u_err"] + [f"{c}_{f}" for c in CERTIFICATES for f in ("valid", "domain_ok", "eps3", "ratio",
+                                                                           "reason")] + ["wall_s"]
+
+
+#: Source whose change invalidates the cached rows (the model, closed loop, theory and this study).
+STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params.py", "casmm/plant.py",
+                 "casmm/simulate.py", "casmm/metrics.py", "casmm/lyapunov.py", "casmm/certificate.py",
+                 "casmm/synthesis.py", "studies/gain_study.py")
+CACHED = ("gain_study.csv", "gain_study_pareto.csv", "gain_study_tuned.json")
+
+
+def source_stamp(quick: bool) -> str:
+    """sha256 over the study's sources (content, not mtimes: a fresh clone keeps the stamp)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256(b"quick" if quick else b"full")
+    for name in STAMP_SOURCES:
+        p = root / name
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def check_stamp(out: Path, quick: bool) -> None:
+    """Discard cached rows computed by other source (or another --quick setting) than the current one."""
+    stamp_path = out / "gain_study_stamp.json"
+    stamp = source_stamp(quick)
+    old = json.loads(stamp_path.read_text()).get("sha256") if stamp_path.exists() else None
+    if old != stamp:
+        stale = [n for n in CACHED if (out / n).exists()]
+        if stale:
+            log(f"source changed since the cached rows were computed: recomputing ({', '.join(stale)})")
+        for n in stale:
+            (out / n).unlink()
+        stamp_path.write_text(json.dumps({"sha256": stamp, "quick": quick, "sources": list(STAMP_SOURCES)}, indent=1))
+
+
+def log(msg):
+    print(f"gain_study: {msg}", file=sys.stderr, flush=True)
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def append_row(path: Path, row: dict, fields):
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        if new:
+            w.writeheader()
+        w.writerow({k: row.get(k, "") for k in fields})
+
+
+def fmt(x, spec=".4g"):
+    if isinstance(x, str) and x.startswith("("):
+        # a gain tuple as stored in the CSV
+        try:
+            x = tuple(float(v) for v in x.strip("()").split(",") if v.strip())
+        except ValueError:
+            return x
+    if isinstance(x, (tuple, list)):
+        return "(" + ", ".join(fmt(v, spec) for v in x) + ")"
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, spec))
+
+
+def tuned_gains(out: Path, quick: bool) -> dict:
+    """Tracking-tuned (SLSQP, exact gradients) and Nelder-Mead gains, cached in gain_study_tuned.json."""
+    cache = out / "gain_study_tuned.json"
+    if cache.exists():
+        return json.loads(cache.read_text())
+    problem = RobotProblem()
+    limit = 40.0 if quick else 150.0
+    runs = tune_tracking(problem, max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 12,
+                         seed=SEED, progress=log)
+    data = {k: v.to_dict() for k, v in runs.items()}
+    cache.write_text(json.dumps(data, indent=1, default=str))
+    return data
+
+
+def write_tuned_gains(out: Path, tuned: dict) -> None:
+    """The SLSQP-tuned gains as a gains file (``casmm simulate --gains``, the engine study)."""
+    if "gradient" not in tuned:
+        return
+    v = tuned["gradient"]
+    Gains.from_dict(v["gains"]).to_file(
+        out / "tuned_gains.json", controller="robust", tool="studies/gain_study.py", method=v["method"],
+        objective_value=v["objective"], status=v["status"], seed=SEED,
+        note="tracking-tuned (exact gradients, peak-torque budget 250 N m); no certificate covers these gains")
+
+
+def study_row(case: str, gains: Gains, condition: int, quick: bool) -> dict:
+    from casmm.simulate import SimOptions
+
+    sc = Scenario.paper(condition)
+    t0 = time.perf_counter()
+    for substeps in (1, 2, 4):
+        # RK4 at 1 ms can be unstable for a gain set (the simulator says so); then sub-step
+        rep = verify(gains, sc, n_samples=1500 if quick else 4000, optimize=not quick, seed=SEED, progress=log,
+                     options=SimOptions(substeps=substeps))
+        if rep["simulation"] == "ok":
+            break
+        log(f"{case} condition {condition}: {rep['simulation'][:120]}; retrying with {2 * substeps} RK4 sub-steps")
+    m = rep["metrics"]
+    row = {"case": case, "condition": condition, "k": gains.k, "alpha1": gains.alpha1, "alpha2": gains.alpha2,
+           "K_lambda": gains.K_lambda[0], "simulation": rep["simulation"], **{k: m.get(k) for k in m},
+           "tau0": RobotProblem(scenarios=[sc]).tau0(gains), "condition29": rep["condition29_satisfied"],
+           "k_required_29": rep["k_required_29"], "sigma": rep["sigma"], "rho_z0": rep["rho"]["value"],
+           "rho_method": rep["rho"]["method"], "rho_t": rep["rho"]["where"].get("t"), "norm_z0": rep["norm_z0"],
+           "lambda1": rep["lambda1"], "lambda2": rep["lambda2"], "Nd_bar": rep["Nd_bar"],
+           "limsup_u_err": rep["limsup_u_error"].get("limsup_tail") if isinstance(rep["limsup_u_error"], dict) else "",
+           "substeps": substeps}
+    ratios = rep["simulated_ratio_to_eps3"]
+    for c, d in rep["certificates"].items():
+        row.update({f"{c}_valid": d["valid"], f"{c}_domain_ok": d["domain_ok"], f"{c}_eps3": d["eps3"],
+                    f"{c}_ratio": ratios.get(c, "") if isinstance(ratios, dict) else "",
+                    f"{c}_reason": d["reason"][:200]})
+    row["wall_s"] = time.perf_counter() - t0
+    row["_report"] = rep
+    return row
+
+
+def pareto_rows(quick: bool) -> list[dict]:
+    """Analytic certificate across alphas: k = the smallest k the certificate accepts, eps3, tau(0)."""
+    rng = np.random.default_rng(SEED)
+    vals = [0.6, 1.0, 2.0, 4.0] if not quick else [0.75, 2.0]
+    grid = [((a1,) * 3, (a2,) * 3) for a1 in vals for a2 in vals]
+    grid += [(tuple(np.exp(rng.uniform(np.log(0.6), np.log(5), 3))),
+              tuple(np.exp(rng.uniform(np.log(0.6), np.log(5), 3)))) for _ in range(0 if quick else 4)]
+    problem = RobotProblem(scenarios=[Scenario.paper(1)], n_samples=800 if quick else 1500)
+    res = tune_bound(problem, "analytic", alpha_grid=grid, margin=0.1, seed=SEED, progress=log,
+                     time_limit=1e9)
+    rows = []
+    for h in res.history:
+        rows.append({"certificate": "analytic", "k": h["gains"]["k"][0], "alpha1": h["gains"]["alpha1"],
+                     "alpha2": h["gains"]["alpha2"], "valid": h["valid"], "eps3": h["eps3"], "effort": h["tau0"],
+                     "effort_kind": "tau(0) = |B_ST^+ k r(0)| (exact lower bound of the peak torque)",
+                     "peak_tau_sim": h["peak_tau"], "refused": h["refused"][:160]})
+    # the moonshot family: k scaled, linear-exact (and sdp)
+    for f in ([1.0, 4.0] if quick else [1.0, 2.0, 4.0, 8.0]):
+        g = Gains(k=tuple(f * np.asarray(MOONSHOT.k)), alpha1=MOONSHOT.alpha1, alpha2=MOONSHOT.alpha2,
+                  K_lambda=MOONSHOT.K_lambda)
+        ev = problem.evaluate(g)
+        for name in ("sdp", "linear-exact"):
+            c = problem.certify(g, name)
+            rows.append({"certificate": name, "k": g.k[0], "alpha1": g.alpha1, "alpha2": g.alpha2, "valid": c.valid,
+                         "eps3": c.eps3, "effort": ev.get("peak_tau", problem.tau0(g)),
+                         "effort_kind": "simulated peak torque" if "peak_tau" in ev else "tau(0)",
+                         "peak_tau_sim": ev.get("peak_tau"), "refused": (ev.get("refused") or c.reason)[:160]})
+    return rows
+
+
+def plot(out: Path, rows: list[dict], pareto: list[dict], reports: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
+    a = ax[0]
+    pts = [p for p in pareto if p["certificate"] == "analytic" and p["valid"] in (True, "True")]
+    if pts:
+        x = [float(p["effort"]) for p in pts]
+        y = [float(p["eps3"]) for p in pts]
+        a.loglog(x, y, "o", label="analytic, valid (RK4 refuses every one at 1 ms)")
+        fr = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pts])
+        a.loglog([p["effort"] for p in fr], [p["eps3"] for p in fr], "-", label="Pareto front")
+    paper_peak = [float(r["peak_tau"]) for r in rows if r["case"] == "paper"]
+    if paper_peak:
+        a.axvline(2 * max(paper_peak), color="r", ls="--", label="2 x paper peak torque")
+    a.set_xlabel("effort: tau(0) [N m] (lower bound of the peak)")
+    a.set_ylabel("certified eps3 [m]")
+    a.set_title("certified bound vs effort")
+    a.legend(fontsize=7)
+    b = ax[1]
+    for r in rows:
+        if r["simulation"] == "ok":
+            rm = math.sqrt(sum(float(r[k]) ** 2 for k in ("rmse_x", "rmse_y", "rmse_z")))
+            b.plot(float(r["peak_tau"]), rm, "o")
+            b.annotate(f"{r['case']} c{r['condition']}", (float(r["peak_tau"]), rm), fontsize=7)
+    b.set_xlabel("simulated peak |tau| [N m]")
+    b.set_ylabel("||RMSE_p|| [m]")
+    b.set_title("tracking vs effort (no point is certified)")
+    c = ax[2]
+    rep = reports.get(("paper", 1))
+    if rep is not None and "series" in rep:
+        s = rep["series"]
+        c.semilogy(s["t"], s["V"], label="V(t), paper gains, condition 1")
+        c.semilogy(s["t"], np.maximum(s["envelope"], 1e-12), "--", label="(38) envelope (sigma < 0: grows)")
+        c.legend(fontsize=7)
+        c.set_xlabel("t [s]")
+        c.set_title("V along the run")
+    fig.tight_layout()
+    fig.savefig(out / "gain_study.png", dpi=120)
+    plt.close(fig)
+
+
+def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra: dict):
+    L = ["# Gain study: Theorem 1 for the paper's and synthesised gains", "",
+         "Generated by `python studies/gain_study.py --out results` (seeded, resumable). All numbers below come "
+         "from that run; `gain_study.csv` and `gain_study_pareto.csv` hold every row. Certificates, constants and "
+         "their provenance are explained in docs/theory.md.", ""]
+    L += ["## Per gain set and test condition", "",
+          "| case | cond | k | alpha1 | alpha2 | RMSE x/y/z (m) | RMSE_f | TV sum | TEC | peak tau | (29) | "
+          "k_req(29) | rho(z0) | analytic eps3 | sdp eps3 | linear-exact eps3 | lim sup |u_d-u| |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        tv = sum(float(r[k]) for k in ("tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2")) if r["simulation"] == "ok" else "n/a"
+        L.append(f"| {r['case']} | {r['condition']} | {fmt(r['k'], '.3g')} | {fmt(r['alpha1'], '.3g')} | "
+                 f"{fmt(r['alpha2'], '.3g')} | "
+                 f"{fmt(r['rmse_x'])}/{fmt(r['rmse_y'])}/{fmt(r['rmse_z'])} | {fmt(r['rmse_f'])} | {fmt(tv)} | "
+                 f"{fmt(r['tec'])} | {fmt(r['peak_tau'])} | {r['condition29']} | {fmt(r['k_required_29'])} | "
+                 f"{fmt(r['rho_z0'])} | {fmt(r['analytic_eps3'])} | {fmt(r['sdp_eps3'])} | "
+                 f"{fmt(r['linear-exact_eps3'])} | {fmt(r['limsup_u_err'])} |")
+    L += ["", "RK4 sub-steps used (the simulator refuses 1 ms when it is unstable): "
+          + ", ".join(f"{r['case']} c{r['condition']}: {r.get('substeps', 1)}" for r in rows), ""]
+    L += ["", "Why each certificate fails (condition 1):", ""]
+    for r in rows:
+        if str(r["condition"]) == "1":
+            L.append(f"* **{r['case']}**: analytic: {r['analytic_reason']}; sdp: {r['sdp_reason']}; "
+                     f"linear-exact: {r['linear-exact_reason']}")
+    L += ["", "## Certified bound vs effort (Pareto front)", "",
+          "| certificate | k | alpha1 | alpha2 | valid | eps3 (m) | effort (N m) | effort kind | simulation |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for p in pareto:
+        L.append(f"| {p['certificate']} | {fmt(p['k'])} | {fmt(p['alpha1'], '.3g')} | {fmt(p['alpha2'], '.3g')} | "
+                 f"{p['valid']} | "
+                 f"{fmt(p['eps3'])} | {fmt(p['effort'])} | {p['effort_kind']} | {p['refused'][:90]} |")
+    front = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pareto
+                          if p["valid"] in (True, "True") and p["effort"] not in ("", None)])
+    L += ["", "Pareto front (valid certificates): " + (", ".join(f"({fmt(p['effort'])} N m, {fmt(p['eps3'])} m)"
+                                                          for p in front) or "empty"), ""]
+    L += ["## Tracking synthesis (exact gradients vs derivative-free, equal wall time)", ""]
+    for k, v in tuned.items():
+        m = v.get("metrics", {})
+        L.append(f"* **{k}** ({v['method']}, {fmt(v['wall_s'], '.0f')} s, {v['n_evaluations']} evaluations): "
+                 f"objective {fmt(v['objective'])} (paper gains: 6 = sum of the weights), gains "
+                 + ", ".join(f"{n} = {fmt(tuple(g), '.4g')}" for n, g in v["gains"].items()) + ", "
+                 f"peak torque {fmt(m.get('peak_tau'))}, status: {v['status']}")
+    L += ["", "## Answers", ""] + [f"* {a}" for a in extra.get("answers", [])]
+    (out / "gain_study.md").write_text("\n".join(L) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results")
+    ap.add_argument("--quick", action="store_true", help="fewer samples, shorter searches (smoke test)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "gain_study.csv"
+    check_stamp(out, args.quick)
+    tuned = tuned_gains(out, args.quick)
+    write_tuned_gains(out, tuned)
+    cases = [("paper", Gains.paper()), ("moonshot-candidate", MOONSHOT)]
+    for key, label in (("gradient", "tuned-slsqp"), ("baseline", "tuned-nelder-mead")):
+        if key in tuned:
+            cases.append((label, Gains.from_dict(tuned[key]["gains"])))
+    done = {(r["case"], r["condition"]) for r in read_rows(csv_path)}
+    reports = {}
+    for case, gains in cases:
+        for cond in (1, 2):
+            if (case, str(cond)) in done:
+                log(f"skip {case} condition {cond} (done)")
+                continue
+            log(f"{case}, condition {cond}")
+            row = study_row(case, gains, cond, args.quick)
+            reports[(case, cond)] = row.pop("_report")
+            append_row(csv_path, row, FIELDS)
+    rows = read_rows(csv_path)
+    p_path = out / "gain_study_pareto.csv"
+    if not p_path.exists():
+        prow = pareto_rows(args.quick)
+        for p in prow:
+            append_row(p_path, p, list(prow[0]))
+    pareto = read_rows(p_path)
+    # the series for the V plot (cheap: one run and check)
+    from casmm.lyapunov import (ConfigurationRegion, bound_curves_sampled, default_s_grid, initial_z,
+                                reference_run, trajectory_check)
+
+    sc = Scenario.paper(1)
+    g = Gains.paper()
+    run = reference_run(g, sc)
+    reg = ConfigurationRegion.from_result(run, scenario=sc)
+    z0n = float(np.linalg.norm(initial_z(g, sc)))
+    cur = bound_curves_sampled(g, sc, reg, default_s_grid([z0n]), n=1500, seed=SEED)
+    chk = trajectory_check(run, g, sc, cur)
+    reports[("paper", 1)] = {"series": chk.series}
+    plot(out, rows, pareto, reports)
+    paper1 = next(r for r in rows if r["case"] == "paper" and str(r["condition"]) == "1")
+    moon = next((r for r in rows if r["case"] == "moonshot-candidate" and str(r["condition"]) == "1"), None)
+    k_lift = k_required_29((1, 1, 1), (3, 3, 3), float(moon["rho_z0"])) if moon else float("nan")
+    answers = [
+        f"Table 5 gains satisfy (29): {paper1['condition29']} (sigma = {fmt(paper1['sigma'])} < 0: alpha1_min = "
+        "0.036 and alpha2_min = 0.0056 are below 1/2, so no k works: k_required_29 = inf).",
+        f"rho(||z(t0)|| = {fmt(paper1['norm_z0'])}) = {fmt(paper1['rho_z0'])} ({paper1['rho_method']}, a lower "
+        f"estimate), attained at t = {fmt(paper1['rho_t'])} s.",
+        f"With the alphas lifted to alpha1 = 1, alpha2 = 3 (the moonshot candidate's), (29) at ||z(t0)|| asks "
+        f"k >= {fmt(k_lift)}; see the Pareto table for what the analytic certificate needs on its own domain.",
+        f"Paper gains, condition 1: simulated lim sup |u_d - u| = {fmt(paper1['limsup_u_err'])} m; no certificate "
+        "is valid, so there is no eps3 to compare with.",
+    ]
+    write_md(out, rows, pareto, tuned, {"answers": answers})
+    log(f"wrote {out / 'gain_study.md'}, {csv_path}, {p_path}, {out / 'gain_study.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
