@@ -116,8 +116,21 @@ def rk4_stability_factor(z: np.ndarray) -> np.ndarray:
     return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
 
 
+class DataFields:
+    """Expose every entry of ``self.data`` as an attribute (``result.tau``), for run records.
+
+    Shared by :class:`SimResult` and the engine's result so that a study reads both the same way.
+    """
+
+    def __getattr__(self, name):
+        data = self.__dict__.get("data", {})
+        if name in data:
+            return data[name]
+        raise AttributeError(name)
+
+
 @dataclass
-class SimResult:
+class SimResult(DataFields):
     """Trajectories of one closed-loop run (arrays with time along axis 0) and provenance.
 
     Every field of :data:`OUTPUTS` is an attribute (``t, tau, lambda_h, ...``),
@@ -130,12 +143,6 @@ class SimResult:
     dt: float
     provenance: dict = field(default_factory=dict)
     wall_s: float = float("nan")
-
-    def __getattr__(self, name):
-        data = self.__dict__.get("data", {})
-        if name in data:
-            return data[name]
-        raise AttributeError(name)
 
     @property
     def thetadot_j(self) -> np.ndarray:

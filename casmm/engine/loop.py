@@ -62,6 +62,7 @@ from casmm.model import model_functions, reduced_functions
 from casmm.model.surfaces import Plane
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
+from casmm.simulate import DataFields
 
 __all__ = ["MODES", "ENGINE_FORCE_MEASUREMENTS", "FORCE_SOURCES", "CascadeSettings", "EngineOptions",
            "EngineLoop", "EngineResult", "EngineDiverged", "controller_function", "model_rate_function",
@@ -329,7 +330,7 @@ class _MetricView:
 
 
 @dataclass
-class EngineResult:
+class EngineResult(DataFields):
     """Logs of one engine run, one row per control step at ``t_k = k dt`` (``dt`` = control period).
 
     Every :data:`casmm.simulate.OUTPUTS` field of a SimResult is present with the same meaning,
@@ -349,12 +350,6 @@ class EngineResult:
     provenance: dict = field(default_factory=dict)
     wall_s: float = float("nan")
     failure: str | None = None
-
-    def __getattr__(self, name):
-        data = self.__dict__.get("data", {})
-        if name in data:
-            return data[name]
-        raise AttributeError(name)
 
     @property
     def duration(self) -> float:
