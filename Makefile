@@ -29,11 +29,11 @@ test-all: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # the paper's study, then the longer studies (each resumes from its cache; the gain study writes
-# results/tuned_gains.json, which the engine study reads, so it runs first)
+# results/tuned_gains.json, which the embedded and engine studies evaluate, so it runs first)
 reproduce: $(STAMP)
 	$(PY) -m casmm reproduce --out results
-	$(PY) studies/embedded_study.py --out results
 	$(PY) studies/gain_study.py --out results
+	$(PY) studies/embedded_study.py --out results --gains results/tuned_gains.json
 	$(PY) studies/engine_validation.py --out results
 
 bench: $(STAMP)

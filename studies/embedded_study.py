@@ -966,9 +966,18 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
           f"({100 * ship['rigid']['paper-1']['no_push']:.0f} %). With the algebraic loop this never shows "
           "(`zeta / 12251` is 0.1 mN). Meeting the bound needs integral force action or a smaller `zeta` "
           "(e.g. model feed-forward of the normal-row inertia and gravity, or freezing `e0_3` in contact): "
-          "changes of the law, not of its gains, and out of scope here.", "",
-          "The gain-synthesis issue's gains were not available when this ran; pass them with `--gains FILE` "
-          "and they are evaluated with the shipping sensor model in the same table.", ""]
+          "changes of the law, not of its gains, and out of scope here.", ""]
+    files = [c for c in cand_rows if "(gains file)" in c["name"]]
+    if not files:
+        L += ["No synthesised gains were given; pass them with `--gains FILE` (e.g. from `casmm tune`) and they "
+              "are evaluated with the shipping sensor model in the same table.", ""]
+    for c in files:
+        ok = all(r["stable"] for r in c["rigid"].values()) if isinstance(c.get("rigid"), dict) else False
+        L += [f"* Gains file `{c['name'].split(' (gains file)')[0]}` (K_λ = {c['gains'].K_lambda[0]:.4g}): "
+              + ("stable on the rigid wall with the shipping sensor model." if ok else
+                 "not stable with the shipping sensor model on the rigid wall (see the table): the synthesis tunes "
+                 "for the exact force loop, so a K_λ this large fails with any causal sensor, as section 2 "
+                 "predicts; re-tune with `casmm tune` and K_λ free, or set K_λ to the ship value."), ""]
     if notes:
         rc = notes[0]
         L += ["## 5. Speed of the export", "",
