@@ -121,11 +121,25 @@ class RobotProblem:
     switch_integrator : bool
         If RK4 at the scenario's step is unstable for a gain set, retry with 2, 4, ... 16
         sub-steps instead of refusing (the result records the sub-steps used).
+    backend : {"auto", "compiled", "vm"}
+        How every simulation of a search runs (:meth:`evaluate` and the tracking objective with
+        its gradient): generated C (``compiled``, bit-identical to the VM and ~20x faster for the
+        value + gradient over 12 000 steps) or CasADi's VM. ``auto``: compiled when a C compiler
+        is found. Both searches of :func:`tune_tracking` use the same backend, so their
+        equal-wall-time comparison stays fair.
     """
 
     def __init__(self, scenarios=None, options=None, certify_scenario=None, certificate_kw=None,
-                 switch_integrator: bool = False, n_samples: int = 1500, params: RobotParams | None = None):
+                 switch_integrator: bool = False, n_samples: int = 1500, params: RobotParams | None = None,
+                 backend: str = "auto"):
+        from casmm.compiled import compiler_available
         from casmm.simulate import SimOptions
+
+        if backend not in ("auto", "compiled", "vm"):
+            raise ValueError(f"backend: expected 'auto', 'compiled' or 'vm', got {backend!r}")
+        if backend == "compiled" and not compiler_available():
+            raise ValueError("backend: 'compiled' needs a C compiler (gcc, cc or clang on PATH, or $CC); use 'vm'")
+        self.backend = backend if backend != "auto" else ("compiled" if compiler_available() else "vm")
 
         self.scenarios = list(scenarios) if scenarios is not None else [Scenario.paper(1), Scenario.paper(2)]
         if not self.scenarios or not all(isinstance(s, Scenario) for s in self.scenarios):
@@ -140,7 +154,8 @@ class RobotProblem:
 
     def describe(self) -> dict:
         return {"scenarios": [s.name for s in self.scenarios], "options": dict(self.options.__dict__),
-                "certify_scenario": self.certify_scenario.name, "n_samples": self.n_samples}
+                "certify_scenario": self.certify_scenario.name, "n_samples": self.n_samples,
+                "backend": self.backend}
 
     def _key(self, gains):
         return tuple(np.round(RobustController().gain_vector(gains), 12))
@@ -181,7 +196,7 @@ class RobotProblem:
                     opts = replace(opts, substeps=opts.substeps * 2)
                     continue
                 try:
-                    res = loop.run(gains=gains)
+                    res = loop.run(backend=self.backend, gains=gains)
                     st = loop.stability(res, gains=gains, every=100)
                     bad = st["max_rk4_factor"] > 1 + RK4_FACTOR_TOL
                     why = (f"RK4 unstable on {sc.name}: |R(lambda h)| = {st['max_rk4_factor']:.3g} > 1 at "
@@ -430,17 +445,22 @@ def tracking_objective(loop, weights: dict | None = None, reference: dict | None
 def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_torque: float | None = None,
                   certificate: str | None = None, x0: Gains | None = None, method: str = "slsqp",
                   time_limit: float = 120.0, max_iter: int = 30, baseline: bool = True, seed: int = 0,
-                  fixed=("K_lambda",), progress=None) -> dict:
+                  fixed=("K_lambda",), span: float | None = 100.0, progress=None) -> dict:
     """Simulation-driven tuning with exact gradients, and a derivative-free baseline at equal wall time.
 
     Minimises ``J(theta)`` (:func:`tracking_objective`, normalised by the metrics of ``x0`` — by
     default the paper's gains — so ``J(x0) = sum of weights``) summed over the problem's scenarios,
     subject to ``smax_tau <= max_peak_torque`` (smooth upper bound of the peak torque) by SLSQP with
     exact gradients (``method="ipopt"`` uses IPOPT with the same gradients and a limited-memory
-    Hessian). Every iterate is simulated by :meth:`RobotProblem.evaluate`, which refuses RK4-unstable
-    gain sets; a refused iterate is replaced by the last accepted one. ``fixed`` gains stay at ``x0``
+    Hessian). Every iterate that would improve the best one is first simulated by
+    :meth:`RobotProblem.evaluate`, which refuses RK4-unstable gain sets; a refused iterate never
+    becomes the answer (the best accepted one is kept; the refused ones are listed in the
+    provenance under ``rejected_iterates``). ``fixed`` gains stay at ``x0``
     (K_lambda barely enters free motion and is fixed by default). The baseline is Nelder-Mead on
-    the same objective (penalised budget) stopped at the gradient run's wall time.
+    the same objective (penalised budget) stopped at the gradient run's wall time. ``span``
+    confines the search to gains within ``[x0 / span, x0 * span]`` (None: the global log-bounds
+    1e-3 .. 1e7): a tuning search, not a global one — far from x0 most steps leave the region
+    where RK4 at the scenario's step is stable, and each such step costs a wasted line search.
     With ``certificate``, the final gains must be certified by it; if not, the result says so.
     """
     from scipy.optimize import minimize
@@ -459,6 +479,14 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
             for sc in problem.scenarios}
     funs = [tracking_objective(closed_loop(sc, problem.options), weights, refs[sc.name]) for sc in problem.scenarios]
     n_sc = len(funs)
+    backend = getattr(problem, "backend", "vm")
+    if backend == "compiled" and method == "slsqp":
+        # value and gradient in one generated-C call (the reverse sweep stays a loop in C);
+        # IPOPT differentiates the objective symbolically again, so it keeps the VM Functions
+        from casmm.compiled import compile_function
+
+        say("compiling the tracking objective and its gradient (cached on disk afterwards)")
+        funs = [compile_function(f, with_derivatives=False) for f in funs]
 
     def full(x):
         th = th0.copy()
@@ -489,19 +517,36 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
     hist = []
 
     last = {"x": th0[free].copy(), "J": fg(th0[free])[0]}
+    rejected = []
 
     def cb(x):
         J, _, smax, _ = fg(x)
         hist.append({"t": time.perf_counter() - t_start, "J": J, "smax": smax})
         within = max_peak_torque is None or smax <= max_peak_torque * (1 + 1e-6)
-        if J < last["J"] and within:            # keep the best accepted iterate, not the last one
-            last.update(x=np.array(x, float), J=J)
+        note = ""
+        if J < last["J"] and within:
+            # keep the best *accepted* iterate, not the last one: the objective cannot see RK4's
+            # stability margin (a marginally unstable run stays finite), so an improving iterate
+            # is simulated and checked by evaluate() before it may become the answer
+            why = problem.evaluate(gains_from_log(full(x)))["refused"]
+            if why:
+                rejected.append({"J": J, "reason": why})
+                note = f"  [rejected: {why[:90]}]"
+            else:
+                last.update(x=np.array(x, float), J=J)
         say(f"  iter {len(hist)}: J = {J:.4f}, smooth peak torque {smax:.1f} N m "
-            f"({time.perf_counter() - t_start:.0f} s)")
+            f"({time.perf_counter() - t_start:.0f} s){note}")
         if time.perf_counter() - t_start > time_limit:
             raise _TimeUp
 
-    bounds = [LOG_BOUNDS] * int(free.sum())
+    if span is not None and not span > 1:
+        raise ValueError(f"span: expected a factor > 1 (or None), got {span!r}")
+    lo = np.full(int(free.sum()), LOG_BOUNDS[0])
+    hi = np.full(int(free.sum()), LOG_BOUNDS[1])
+    if span is not None:
+        lo = np.maximum(lo, th0[free] - math.log(span))
+        hi = np.minimum(hi, th0[free] + math.log(span))
+    bounds = list(zip(lo, hi))
     cons = []
     if max_peak_torque is not None:
         cons = [{"type": "ineq", "fun": lambda x: (max_peak_torque - fg(x)[2]) / max_peak_torque,
@@ -527,7 +572,7 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
         S = ca.nlpsol("tune", "ipopt", nlp, {"ipopt.hessian_approximation": "limited-memory",
                                               "ipopt.max_iter": max_iter, "ipopt.print_level": 0, "print_time": False,
                                               "ipopt.max_cpu_time": time_limit, "error_on_fail": False})
-        sol = S(x0=x_start, lbx=LOG_BOUNDS[0], ubx=LOG_BOUNDS[1], ubg=max_peak_torque if max_peak_torque else 0)
+        sol = S(x0=x_start, lbx=lo, ubx=hi, ubg=max_peak_torque if max_peak_torque else 0)
         try:
             cb(np.asarray(sol["x"]).ravel())
         except _TimeUp:
@@ -556,7 +601,9 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
                                   metrics=ev, certificate=cert.to_dict() if cert else {}, history=hist,
                                   provenance={"method": method, "weights": weights, "max_peak_torque": max_peak_torque,
                                               "certificate": certificate, "seed": seed, "x0": x0.to_dict(),
+                                              "span": span, "rejected_iterates": rejected,
                                               "problem": problem.describe(), "normalised_by": "metrics of x0",
+                                              "objective_backend": backend if method == "slsqp" else "vm",
                                               "fixed": list(fixed)})}
     if baseline:
         say(f"derivative-free baseline (Nelder-Mead) for the same {wall_grad:.0f} s")
@@ -584,7 +631,7 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
         simplex = np.vstack([x_start] + [x_start + 0.3 * rng.standard_normal(x_start.size)
                                          for _ in range(x_start.size)])
         try:
-            minimize(pen, x_start, method="Nelder-Mead", options={"initial_simplex": simplex, "maxfev": 100000,
+            minimize(pen, x_start, method="Nelder-Mead", bounds=bounds, options={"initial_simplex": simplex, "maxfev": 100000,
                                                                   "xatol": 1e-4, "fatol": 1e-6})
         except _TimeUp:
             pass

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from casmm.cli import main
+from casmm.compiled import compile_function, compiler_available
 from casmm.lyapunov import closed_loop, condition29
 from casmm.params import Gains
 from casmm.scenario import Scenario
-from casmm.synthesis import (RobotProblem, gains_to_log, pareto_front, tracking_objective, tune_bound)
+from casmm.synthesis import (RobotProblem, gains_to_log, pareto_front, tracking_objective, tune_bound,
+                             tune_tracking)
 from tests.helpers import SEED
 from tests.toys import DoubleIntegrator, toy_rho
 
@@ -34,6 +36,24 @@ def test_gradient_of_the_simulated_objective_against_finite_differences():
         sfd = (float(J(th + e)[2]) - float(J(th - e)[2])) / (2 * h)
         assert grad[i] == pytest.approx(fd, rel=1e-5, abs=1e-9 * abs(float(out[0])))
         assert sgrad[i] == pytest.approx(sfd, rel=1e-5, abs=1e-6)
+
+
+@pytest.mark.skipif(not compiler_available(), reason="needs a C compiler")
+def test_compiled_objective_and_gradient_equal_the_vm():
+    """The search's compiled objective is the same expression: generated C reproduces the VM's
+    value and reverse-mode gradient to round-off (same operations, possibly reordered by gcc)."""
+    J = tracking_objective(closed_loop(Scenario.paper(1)), n_steps=200)
+    Jc = compile_function(J, with_derivatives=False)
+    th = gains_to_log(Gains.paper()) + 0.1
+    vm, c = J(th), Jc(th)
+    for a, b in zip(vm, c):
+        a, b = np.asarray(a), np.asarray(b)
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+
+
+def test_problem_backend_is_validated():
+    with pytest.raises(ValueError, match="backend"):
+        RobotProblem(backend="gpu")
 
 
 def test_bound_driven_on_the_toy_satisfies_29_and_the_bound_holds_in_simulation():
@@ -113,3 +133,14 @@ def test_cli_tune_errors(tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
     assert main(["tune", "--out", "/proc/casmm/g.json"]) == 2
     assert "not writable" in capsys.readouterr().err
+    assert main(["tune", "--span", "0.5", "--out", str(tmp_path / "g.json")]) == 2
+    assert "--span" in capsys.readouterr().err
+
+
+def test_tracking_search_stays_inside_its_span():
+    """span = 2: every gain the SLSQP search returns is within a factor 2 of the start (bounds in log-gains)."""
+    pb = RobotProblem(scenarios=[Scenario.paper(1)])
+    res = tune_tracking(pb, time_limit=1e9, max_iter=1, baseline=False, span=2.0)["gradient"]
+    start, got = gains_to_log(Gains.paper()), gains_to_log(res.gains)
+    assert np.all(np.abs(got - start) <= math.log(2.0) + 1e-9)
+    assert res.provenance["span"] == 2.0 and res.provenance["objective_backend"] == pb.backend

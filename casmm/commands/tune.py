@@ -32,6 +32,8 @@ def _run(args) -> int:
     if args.certificate is not None and args.certificate not in CERTIFICATES:
         raise CliError(f"--certificate: unknown certificate {args.certificate!r}; expected one of "
                        f"{', '.join(CERTIFICATES)}")
+    if not (args.span == 0 or args.span > 1):
+        raise CliError(f"--span: expected a factor > 1, or 0 for the global bounds, got {args.span}")
     if args.max_peak_torque is not None and not args.max_peak_torque > 0:
         raise CliError(f"--max-peak-torque: expected a positive number of N m, got {args.max_peak_torque}")
     out_path = _out_file(args.out)
@@ -50,7 +52,7 @@ def _run(args) -> int:
         runs = tune_tracking(problem, weights=weights, max_peak_torque=args.max_peak_torque,
                              certificate=args.certificate, x0=x0, method=args.method, time_limit=args.time_limit,
                              max_iter=args.max_iter, baseline=not args.no_baseline, seed=args.seed,
-                             progress=progress)
+                             span=args.span if args.span > 0 else None, progress=progress)
         best = runs["gradient"]
         report = {"objective": "tracking", **{k: v.to_dict() for k, v in runs.items()}}
     prov = {"objective": args.objective, "status": best.status, "method": best.method,
@@ -81,6 +83,8 @@ def add_parser(sub) -> None:
     p.add_argument("--method", default="slsqp", choices=["slsqp", "ipopt"])
     p.add_argument("--time-limit", type=float, default=300.0, help="seconds (gradient run; the baseline gets the same)")
     p.add_argument("--max-iter", type=int, default=20)
+    p.add_argument("--span", type=float, default=100.0,
+                   help="tracking: search gains within [start / span, start * span] (0: the global bounds)")
     p.add_argument("--no-baseline", action="store_true", help="skip the derivative-free baseline")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
