@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_simulation", "write_benchmarks"]
+__all__ = ["bench_simulation", "bench_tracking_gradient", "write_benchmarks"]
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -74,6 +74,41 @@ def bench_simulation(repeats: int = 5, log=print) -> dict:
     return out
 
 
+def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
+    """One value + exact gradient of the tracking objective (:func:`casmm.synthesis.tracking_objective`)
+    over the 12 s horizon: CasADi VM (the baseline) against the same Function compiled to C.
+
+    This is the inner cost of ``casmm tune --objective tracking``; central finite differences in the
+    10 log-gains (20 VM simulations) are reported alongside, as the cost the exact gradient avoids.
+    """
+    from casmm.compiled import compile_function, compiler_available
+    from casmm.lyapunov import closed_loop
+    from casmm.params import Gains
+    from casmm.scenario import Scenario
+    from casmm.synthesis import gains_to_log, tracking_objective
+
+    loop = closed_loop(Scenario.paper(1))
+    J = tracking_objective(loop)
+    th = gains_to_log(Gains.paper())
+    out = {}
+    log("  tracking objective + gradient, VM ...")
+    out["vm_s"] = _median_time(lambda: J(th), repeats)
+    inp = loop.inputs()
+    args = (inp["x0"], inp["t"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    out["fd_vm_s"] = 2 * th.size * _median_time(lambda: loop.horizon(*args), repeats)
+    if compiler_available():
+        t0 = time.perf_counter()
+        Jc = compile_function(J, with_derivatives=False, cache_dir=Path("build") / "bench-cache")
+        out["compile_s"] = time.perf_counter() - t0
+        Jc(th)
+        log("  tracking objective + gradient, compiled ...")
+        out["compiled_s"] = _median_time(lambda: Jc(th), repeats * 3)
+        a, b = J(th), Jc(th)
+        out["max_rel_diff"] = float(max(np.abs(np.asarray(x) - np.asarray(y)).max() / max(np.abs(np.asarray(x)).max(), 1e-300)
+                                        for x, y in zip(a, b)))
+    return out
+
+
 def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
     """Run the benchmarks and write ``benchmarks.md`` (merging sections other studies wrote)."""
     out_dir = Path(out_dir)
@@ -97,6 +132,18 @@ def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
     if "vm_vs_compiled_max_abs" in r:
         lines.append(f"VM and compiled agree on this run to {r['vm_vs_compiled_max_abs']:.1e} (max abs state "
                      "difference; tests assert ≤ 1e-9).")
+    g = bench_tracking_gradient(max(1, repeats // 2), log)
+    lines += ["", "## Tracking objective and its exact gradient (the inner cost of `casmm tune`)", "",
+              "Robust controller, condition 1, 12 000 steps; value + reverse-mode gradient in the 10 log-gains, "
+              "one call. Baseline: the CasADi VM.", "",
+              "| backend | wall time | speed-up vs VM |", "|---|---|---|",
+              f"| CasADi VM, value + exact gradient | {g['vm_s'] * 1e3:.0f} ms | ×1.0 |",
+              f"| for comparison: central differences, 20 VM simulations | {g['fd_vm_s'] * 1e3:.0f} ms | "
+              f"×{g['vm_s'] / g['fd_vm_s']:.2f} |"]
+    if "compiled_s" in g:
+        lines += [f"| generated C (gcc -O1), value + exact gradient; compile {g['compile_s']:.1f} s (cached) | "
+                  f"{g['compiled_s'] * 1e3:.0f} ms | ×{g['vm_s'] / g['compiled_s']:.1f} |", "",
+                  f"Compiled and VM outputs agree to {g['max_rel_diff']:.1e} (max relative difference)."]
     for extra in ("benchmarks_export.md", "benchmarks_engine.md"):
         p = out_dir / extra
         if p.exists():
