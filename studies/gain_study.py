@@ -120,7 +120,7 @@ def tuned_gains(out: Path, quick: bool) -> dict:
         return json.loads(cache.read_text())
     problem = RobotProblem()
     limit = 40.0 if quick else 150.0
-    runs = tune_tracking(problem, max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 12,
+    runs = tune_tracking(problem, max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 80,
                          seed=SEED, progress=log)
     data = {k: v.to_dict() for k, v in runs.items()}
     cache.write_text(json.dumps(data, indent=1, default=str))
