@@ -33,6 +33,17 @@ def out_dir(path: str, option: str = "--out") -> Path:
     return out
 
 
+def print_metrics(metrics: dict, keys, as_json: bool) -> None:
+    """Print ``metrics[k]`` for ``keys``: one JSON object, or one aligned ``name value`` line each."""
+    import json
+
+    if as_json:
+        print(json.dumps({k: metrics[k] for k in keys}))
+    else:
+        for k in keys:
+            print(f"{k:18s} {metrics[k]:.6g}")
+
+
 def _command_modules():
     import casmm.commands as pkg
 

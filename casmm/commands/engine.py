@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import json
-
 ORDER = 25
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -39,7 +38,7 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
-    from casmm.cli import CliError
+    from casmm.cli import CliError, print_metrics
 
     try:
         import mujoco  # noqa: F401  (optional dependency: fail with one line, not a traceback)
@@ -70,10 +69,5 @@ def _run(args) -> int:
     except EngineDiverged as exc:
         raise CliError(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)") from None
     m = res.metrics()
-    keys = tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS
-    if args.json:
-        print(json.dumps({k: m[k] for k in keys}))
-    else:
-        for k in keys:
-            print(f"{k:18s} {m[k]:.6g}")
+    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS, args.json)
     return 0

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 ORDER = 20
 
 
@@ -37,6 +35,7 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
+    from casmm.cli import print_metrics
     from casmm.control import load_gains, make_controller
     from casmm.metrics import METRIC_KEYS
     from casmm.scenario import Scenario
@@ -50,10 +49,5 @@ def _run(args) -> int:
         res = ClosedLoop(make_controller(args.controller, gains), scenario, opts).run(args.backend)
     except FloatingPointError as exc:
         raise ValueError(str(exc)) from None
-    m = res.metrics()
-    if args.json:
-        print(json.dumps({k: m[k] for k in METRIC_KEYS}))
-    else:
-        for k in METRIC_KEYS:
-            print(f"{k:18s} {m[k]:.6g}")
+    print_metrics(res.metrics(), METRIC_KEYS, args.json)
     return 0
