@@ -7,7 +7,8 @@ module (see docs/architecture.md).
 from casmm.control import ModelBasedController, ModelBasedGains, RobustController
 from casmm.model import (Cylinder, MobileManipulator, Plane, ReducedModel, SingularConfigurationError,
                          TiltedPlane)
-from casmm.params import PARAM_NAMES, Gains, InitialState, RobotParams
+from casmm.params import PARAM_NAMES, InitialState, RobotParams
+from casmm.control.gains import Gains
 from casmm.scenario import Disturbance, PaperTrajectory, Scenario
 from casmm.simulate import ClosedLoop, SimOptions, SimResult, simulate
 

@@ -83,7 +83,7 @@ def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
     """
     from casmm.compiled import compile_function, compiler_available
     from casmm.lyapunov import closed_loop
-    from casmm.params import Gains
+    from casmm.control.gains import Gains
     from casmm.scenario import Scenario
     from casmm.synthesis import gains_to_log, tracking_objective
 

@@ -46,7 +46,8 @@ import numpy as np
 
 from casmm.lyapunov import (BoundCurves, ConfigurationRegion, _gp, _jsonable, condition29, error_model, sigma,
                             u_error_gain, ultimate_bounds)
-from casmm.params import Gains, RobotParams
+from casmm.params import RobotParams
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 
 __all__ = ["Certificate", "CERTIFICATES", "certificate_analytic", "certificate_sdp", "certificate_linear_exact",

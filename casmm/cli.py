@@ -12,12 +12,9 @@ import importlib
 import pkgutil
 import sys
 from pathlib import Path
+from casmm.errors import CliError
 
 __all__ = ["main", "build_parser", "CliError", "out_dir"]
-
-
-class CliError(Exception):
-    """A user error reported as one line on stderr."""
 
 
 def out_dir(path: str, option: str = "--out") -> Path:

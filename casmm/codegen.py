@@ -76,6 +76,7 @@ from casmm.params import PARAM_NAMES, RobotParams
 from casmm.plant import PLANTS, make_plant
 from casmm.scenario import DESIRED_OUTPUTS, Disturbance, Scenario, lazy_trajectory_function, trajectory_function
 from casmm.simulate import SimResult
+from casmm.errors import ExportError
 
 __all__ = ["controller_step_function", "plant_step_function", "plant_measure_function", "compliant_wall_force",
            "SampledLoop", "LOOP_OUTPUTS", "CONTACT_MODELS", "export", "ExportResult", "ExportError",
@@ -119,10 +120,6 @@ _UNITS = {"q": "m, m, rad, rad, rad", "nu": "rad/s", "lambda_h": "N", "t": "s", 
           "scales": "(ext_scale, unc_scale)", "wall": "(k_w N/m, c_w N s/m)", "gap": "m (> 0 inside the wall)",
           "gap_rate": "m/s", "X_T": "m", "p_ctrl": "RobotParams.vector()", "p_plant": "RobotParams.vector()",
           "y": "LOOP_OUTPUTS"}
-
-
-class ExportError(ValueError):
-    """An export option or the build of an export is wrong (one line, names what)."""
 
 
 # --------------------------------------------------------------------------------------------- pieces

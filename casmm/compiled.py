@@ -77,6 +77,7 @@ import time
 from pathlib import Path
 
 import casadi as ca
+from casmm.errors import CompileError
 
 __all__ = ["compile_function", "compiler_available", "default_cache_dir", "CompileError"]
 
@@ -100,27 +101,6 @@ _DENSE_JAC_MAX = 20_000_000
 
 # Compiler output beyond this many lines is elided in CompileError.
 _STDERR_LINES = 40
-
-
-class CompileError(RuntimeError):
-    """The compiled backend could not produce a Function.
-
-    Raised when no C compiler is found, the cache folder is not writable, CasADi
-    cannot generate C for the Function, or the compiler fails. The VM backend
-    (the Function itself) works in all of these cases.
-
-    Attributes
-    ----------
-    command : list of str or None
-        The compiler command line, when a compiler was run.
-    stderr : str
-        The compiler's diagnostics (trimmed), or ``""``.
-    """
-
-    def __init__(self, message: str, command: list[str] | None = None, stderr: str = ""):
-        super().__init__(message)
-        self.command = command
-        self.stderr = stderr
 
 
 def default_cache_dir() -> Path:

@@ -46,7 +46,8 @@ import numpy as np
 
 from casmm.control.robust import RobustController, robust_error_signals
 from casmm.model import model_functions, reduced_functions
-from casmm.params import PARAM_NAMES, Gains, RobotParams
+from casmm.params import PARAM_NAMES, RobotParams
+from casmm.control.gains import Gains
 from casmm.scenario import DESIRED_OUTPUTS, Disturbance, Scenario, trajectory_function
 
 __all__ = ["Estimate", "ErrorModel", "ConfigurationRegion", "BoundCurves", "TrajectoryCheck", "error_model",

@@ -1,4 +1,4 @@
-"""Frozen parameter, initial-state and gain records with the paper's presets.
+"""Frozen parameter and initial-state records with the paper's presets (gains: :mod:`casmm.control.gains`).
 
 The physical parameters enter every CasADi Function of :mod:`casmm.model`
 as one symbolic vector ``p`` (order :data:`PARAM_NAMES`), so the nominal
@@ -33,7 +33,7 @@ import numpy as np
 
 from casmm._validate import as_positive_diagonal, as_vector
 
-__all__ = ["RobotParams", "InitialState", "Gains", "PARAM_NAMES", "EE_HEIGHT_READINGS"]
+__all__ = ["RobotParams", "InitialState", "PARAM_NAMES", "EE_HEIGHT_READINGS"]
 
 #: Order of the symbolic parameter vector ``p`` used by every model Function.
 PARAM_NAMES: tuple[str, ...] = (
@@ -196,66 +196,3 @@ class InitialState:
 
     #: End-effector position at t=0 stated by Table 5, ordered as X_T = (y_e, z_e, x_e).
     PAPER_EE0 = (-1.85, 0.85, 0.85)
-
-
-@dataclass(frozen=True)
-class Gains:
-    """Gains of the robust controller, eqs. (16), (17), (22), (24).
-
-    Each is an adjustable positive definite diagonal (APDD) matrix, stored as
-    its diagonal: ``k``, ``alpha1``, ``alpha2`` in R^{c_t} (c_t = 3) and
-    ``K_lambda`` in R^{c_h} (c_h = 1). Scalars broadcast; full matrices must
-    be diagonal.
-    """
-
-    k: tuple[float, ...] = field(default=(48.6, 37.8, 468.0))
-    alpha1: tuple[float, ...] = field(default=(0.036, 0.036, 3.0))
-    alpha2: tuple[float, ...] = field(default=(28.0, 71.68, 0.0056))
-    K_lambda: tuple[float, ...] = field(default=(12250.0,))
-
-    C_T = 3
-    C_H = 1
-
-    def __post_init__(self):
-        for name, size in (("k", self.C_T), ("alpha1", self.C_T), ("alpha2", self.C_T), ("K_lambda", self.C_H)):
-            object.__setattr__(self, name, as_positive_diagonal(f"Gains.{name}", getattr(self, name), size))
-
-    @classmethod
-    def paper(cls) -> "Gains":
-        """Table 5 gains."""
-        return cls()
-
-    def to_dict(self) -> dict:
-        return {"k": list(self.k), "alpha1": list(self.alpha1), "alpha2": list(self.alpha2),
-                "K_lambda": list(self.K_lambda)}
-
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "gains") -> "Gains":
-        """Build from a mapping with exactly the keys of :meth:`to_dict`."""
-        if not isinstance(data, dict):
-            raise ValueError(f"{source}: expected a JSON object with keys k, alpha1, alpha2, K_lambda")
-        expected = {"k", "alpha1", "alpha2", "K_lambda"}
-        unknown = set(data) - expected
-        missing = expected - set(data)
-        if unknown or missing:
-            raise ValueError(f"{source}: expected keys {sorted(expected)}; missing {sorted(missing)}, "
-                             f"unknown {sorted(unknown)}")
-        return cls(**{k: data[k] for k in expected})
-
-    @classmethod
-    def from_file(cls, path) -> "Gains":
-        """Read a JSON gains file (as written by :meth:`to_file`)."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"gains file {path}: not found") from None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"gains file {path}: not valid JSON ({exc})") from None
-        if isinstance(data, dict) and "gains" in data and isinstance(data["gains"], dict):
-            data = data["gains"]
-        return cls.from_dict(data, source=f"gains file {path}")
-
-    def to_file(self, path, **provenance) -> None:
-        """Write ``{"gains": ..., **provenance}`` as JSON."""
-        Path(path).write_text(json.dumps({"gains": self.to_dict(), **provenance}, indent=2))

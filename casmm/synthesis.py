@@ -33,7 +33,8 @@ import numpy as np
 
 from casmm.certificate import CERTIFICATES, Certificate, run_certificate
 from casmm.control.robust import RobustController
-from casmm.params import Gains, RobotParams
+from casmm.params import RobotParams
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 
 __all__ = ["RobotProblem", "TuneResult", "tune_bound", "tune_tracking", "pareto_front", "tracking_objective",

@@ -43,7 +43,8 @@ from casmm import __version__  # noqa: E402
 from casmm.codegen import C_OPT_FLAGS, C_WARN_FLAGS, SampledLoop, export, function_sha256  # noqa: E402
 from casmm.control import RobustController, load_gains  # noqa: E402
 from casmm.model import reduced_functions  # noqa: E402
-from casmm.params import Gains, RobotParams  # noqa: E402
+from casmm.params import RobotParams  # noqa: E402
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario  # noqa: E402
 from casmm.simulate import ClosedLoop  # noqa: E402
 

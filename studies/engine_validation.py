@@ -38,7 +38,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from casmm.control import make_controller  # noqa: E402
 from casmm.engine.loop import EngineDiverged, EngineLoop, EngineOptions, EngineResult  # noqa: E402
 from casmm.metrics import compute_metrics  # noqa: E402
-from casmm.params import Gains, RobotParams  # noqa: E402
+from casmm.params import RobotParams  # noqa: E402
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario  # noqa: E402
 from casmm.simulate import ClosedLoop, SimOptions, SimResult  # noqa: E402
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from casmm.certificate import CERTIFICATES, verify
 from casmm.lyapunov import k_required_29
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from casmm.synthesis import RobotProblem, pareto_front, tune_bound, tune_tracking
 

@@ -10,7 +10,7 @@ from casmm.certificate import (Certificate, certificate_linear_exact, decrease_c
                                _phi)
 from casmm.cli import main
 from casmm.lyapunov import ConfigurationRegion, ErrorSystem, condition29, reference_run, sigma
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from tests.helpers import SEED
 from tests.toys import DoubleIntegrator, toy_rho

@@ -27,7 +27,8 @@ from casmm.codegen import (C_WARN_FLAGS, LOOP_OUTPUTS, ExportError, SampledLoop,
                            function_sha256, plant_step_function, read_rows, result_from_arrays, write_rows)
 from casmm.compiled import compiler_available
 from casmm.control import ModelBasedController, RobustController
-from casmm.params import PARAM_NAMES, Gains, RobotParams
+from casmm.params import PARAM_NAMES, RobotParams
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from casmm.simulate import ClosedLoop
 from tests.helpers import SEED, random_states

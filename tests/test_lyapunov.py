@@ -8,7 +8,7 @@ import pytest
 from casmm.lyapunov import (ConfigurationRegion, bound_curves_optimized, bound_curves_sampled, condition29,
                             default_s_grid, error_model, initial_z, k_required_29, reference_run, sigma,
                             trajectory_check, u_error_gain, ultimate_bounds, _gp)
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from tests.helpers import SEED
 from tests.toys import DoubleIntegrator, toy_rho

@@ -113,7 +113,7 @@ def test_compiled_backend_equals_vm(loops, runs):
 
 def test_gains_are_runtime_inputs(loops):
     """A different gain set runs through the same Function (no rebuild) and changes the result."""
-    from casmm.params import Gains
+    from casmm.control.gains import Gains
 
     loop = loops[("robust", 1)]
     a = loop.run(gains=Gains(k=(30, 30, 300))).metrics()

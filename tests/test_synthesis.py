@@ -9,7 +9,7 @@ import pytest
 from casmm.cli import main
 from casmm.compiled import compile_function, compiler_available
 from casmm.lyapunov import closed_loop, condition29
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from casmm.synthesis import (RobotProblem, gains_to_log, pareto_front, tracking_objective, tune_bound,
                              tune_tracking)

@@ -30,7 +30,7 @@ import numpy as np
 
 from casmm.certificate import certificate_analytic, certificate_sdp, _invalid
 from casmm.lyapunov import BoundCurves
-from casmm.params import Gains
+from casmm.control.gains import Gains
 
 
 def toy_rho(gains: Gains, m: float) -> float:

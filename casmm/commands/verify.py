@@ -10,9 +10,9 @@ ORDER = 40
 
 
 def load_gains(spec: str):
-    """``paper`` or a gains file written by :meth:`casmm.params.Gains.to_file` (one-line errors)."""
+    """``paper`` or a gains file written by :meth:`casmm.control.gains.Gains.to_file` (one-line errors)."""
     from casmm.cli import CliError
-    from casmm.params import Gains
+    from casmm.control.gains import Gains
 
     if spec == "paper":
         return Gains.paper(), {"source": "paper (Table 5)"}

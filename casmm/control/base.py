@@ -96,8 +96,9 @@ class Controller:
 
     def gain_vector(self, gains=None) -> np.ndarray:
         """Runtime gain vector ``g`` for ``gains`` (default: this controller's)."""
-        gains = self.gains if gains is None else gains
-        return np.concatenate([np.asarray(v, dtype=float) for v in gains.to_dict().values()])
+        from casmm.control.gains import gain_vector
+
+        return gain_vector(self.gains if gains is None else gains)
 
     @property
     def n_g(self) -> int:

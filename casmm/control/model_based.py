@@ -18,48 +18,12 @@ for them are in docs/control.md. Swap it by writing another
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 
-from casmm._validate import as_positive_diagonal
 from casmm.control.base import ControlOutput, Controller, ControlSignals
+from casmm.control.gains import ModelBasedGains, split_gains
 
 __all__ = ["ModelBasedGains", "ModelBasedController"]
-
-
-@dataclass(frozen=True)
-class ModelBasedGains:
-    """Gains of the computed-torque comparison law (diagonals).
-
-    The default places every task axis at a critically damped pair with
-    ``omega_n = 10 rad/s`` (``K_p = omega_n^2``, ``K_v = 2 omega_n``) and uses a
-    unit force-feedback gain ``K_f = 1``: textbook values, not tuned against
-    the robust controller (docs/control.md).
-    """
-
-    K_p: tuple = (100.0, 100.0, 100.0)
-    K_v: tuple = (20.0, 20.0, 20.0)
-    K_f: tuple = (1.0,)
-
-    def __post_init__(self):
-        for name, size in (("K_p", 3), ("K_v", 3), ("K_f", 1)):
-            object.__setattr__(self, name, as_positive_diagonal(f"ModelBasedGains.{name}", getattr(self, name), size))
-
-    @classmethod
-    def default(cls) -> "ModelBasedGains":
-        return cls()
-
-    def to_dict(self) -> dict:
-        return {"K_p": list(self.K_p), "K_v": list(self.K_v), "K_f": list(self.K_f)}
-
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "gains") -> "ModelBasedGains":
-        expected = {"K_p", "K_v", "K_f"}
-        if not isinstance(data, dict) or set(data) != expected:
-            got = sorted(data) if isinstance(data, dict) else type(data).__name__
-            raise ValueError(f"{source}: expected keys {sorted(expected)} for the model-based controller, got {got}")
-        return cls(**data)
 
 
 class ModelBasedController(Controller):
@@ -73,7 +37,8 @@ class ModelBasedController(Controller):
         super().__init__(ModelBasedGains.default() if gains is None else gains)
 
     def law(self, s: ControlSignals) -> ControlOutput:
-        K_p, K_v, K_f = s.g[0:3], s.g[3:6], s.g[6]
+        g = split_gains(s.g, "model-based")
+        K_p, K_v, K_f = g["K_p"], g["K_v"], g["K_f"]
         red = s.reduced
         u = red.u(s.q, s.p)
         udot = red.udot(s.q, s.nu, s.p)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import casadi as ca
 
 from casmm.control.base import ControlOutput, Controller, ControlSignals
-from casmm.params import Gains
+from casmm.control.gains import Gains, split_gains
 
 __all__ = ["RobustController", "robust_error_signals"]
 
@@ -47,7 +47,7 @@ def robust_error_signals(u, udot, e0, ref, alpha1, alpha2):
 
 
 class RobustController(Controller):
-    """Robust controller (22)-(25) with gains :class:`casmm.params.Gains` (Table 5 preset)."""
+    """Robust controller (22)-(25) with gains :class:`casmm.control.gains.Gains` (Table 5 preset)."""
 
     name = "robust"
     n_xc = 3
@@ -58,8 +58,9 @@ class RobustController(Controller):
 
     @staticmethod
     def split_gains(g):
-        """``k, alpha1, alpha2, K_lambda`` from the runtime vector ``g`` (order of ``Gains.to_dict``)."""
-        return g[0:3], g[3:6], g[6:9], g[9]
+        """``k, alpha1, alpha2, K_lambda`` from the runtime vector ``g`` (:data:`~casmm.control.gains.GAIN_LAYOUT`)."""
+        parts = split_gains(g, "robust")
+        return parts["k"], parts["alpha1"], parts["alpha2"], parts["K_lambda"]
 
     def law(self, s: ControlSignals) -> ControlOutput:
         k, alpha1, alpha2, K_lambda = self.split_gains(s.g)

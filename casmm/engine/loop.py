@@ -63,6 +63,7 @@ from casmm.model.surfaces import Plane
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
 from casmm.simulate import DataFields
+from casmm.errors import EngineDiverged
 
 __all__ = ["MODES", "ENGINE_FORCE_MEASUREMENTS", "FORCE_SOURCES", "CascadeSettings", "EngineOptions",
            "EngineLoop", "EngineResult", "EngineDiverged", "controller_function", "model_rate_function",
@@ -231,14 +232,6 @@ class EngineOptions:
         out["cascade"] = self.cascade.__dict__.copy() if self.mode == "cascade" else None
         out["scene"] = dict(self.scene)
         return out
-
-
-class EngineDiverged(FloatingPointError):
-    """The engine run blew up or the robot tipped over; ``result`` holds the run up to then."""
-
-    def __init__(self, message, result=None):
-        super().__init__(message)
-        self.result = result
 
 
 # --------------------------------------------------------------------------- Functions

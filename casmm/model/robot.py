@@ -27,6 +27,7 @@ from casmm.model.reduced import reduced_terms
 from casmm.model.surfaces import Plane, Surface
 from casmm.model.taskspace import task_space_terms
 from casmm.params import PARAM_NAMES, RobotParams
+from casmm.errors import SingularConfigurationError
 
 __all__ = ["MobileManipulator", "ReducedModel", "FunctionSet", "SingularConfigurationError",
            "model_functions", "reduced_functions"]
@@ -36,10 +37,6 @@ N_Q, N_J, C_T, C_H, N_P = 5, 4, 3, 1, len(PARAM_NAMES)
 #: Smallest singular value of J_jt accepted by the numpy API; below it the
 #: pseudo-inverse of eq. (8) amplifies round-off beyond 1e-6 relative.
 SINGULAR_TOL = 1e-8
-
-
-class SingularConfigurationError(ValueError):
-    """Raised when ``J_jt`` loses rank, so (8)-(14) are undefined."""
 
 
 class FunctionSet(Mapping):

@@ -10,11 +10,12 @@
 """
 
 from casmm.scenario.conditions import PAPER_CONDITION_SCALES, SCENARIO_PRESETS, Scenario
-from casmm.scenario.disturbances import D_EXT_AMPLITUDES, PERTURBED_PARAMS, Disturbance, uncertainty_disturbance
+from casmm.scenario.disturbances import (D_EXT_AMPLITUDES, PERTURBED_PARAMS, Disturbance, true_plant,
+                                         uncertainty_disturbance)
 from casmm.scenario.trajectories import (CONTINUITY_SIGNALS, DESIRED_OUTPUTS, PaperTrajectory, continuity_report,
                                          desired, format_continuity_report, lazy_trajectory_function,
                                          trajectory_function)
 
 __all__ = ["PaperTrajectory", "desired", "trajectory_function", "lazy_trajectory_function", "continuity_report", "format_continuity_report",
-           "DESIRED_OUTPUTS", "CONTINUITY_SIGNALS", "Disturbance", "uncertainty_disturbance", "D_EXT_AMPLITUDES",
+           "DESIRED_OUTPUTS", "CONTINUITY_SIGNALS", "Disturbance", "true_plant", "uncertainty_disturbance", "D_EXT_AMPLITUDES",
            "PERTURBED_PARAMS", "Scenario", "SCENARIO_PRESETS", "PAPER_CONDITION_SCALES"]

@@ -36,7 +36,7 @@ from casmm.model import model_functions
 from casmm.params import PARAM_NAMES
 from casmm.scenario.trajectories import _as_time
 
-__all__ = ["Disturbance", "uncertainty_disturbance", "D_EXT_AMPLITUDES", "PERTURBED_PARAMS"]
+__all__ = ["Disturbance", "true_plant", "uncertainty_disturbance", "D_EXT_AMPLITUDES", "PERTURBED_PARAMS"]
 
 N_Q, N_P = 5, len(PARAM_NAMES)
 
@@ -198,3 +198,36 @@ def uncertainty_disturbance(t, q, qd, qdd, p_nom, disturbance: Disturbance) -> c
     dC = fn.C(q, qd, p_t) - fn.C(q, qd, p_n)
     dN = fn.N(q, qd, p_t) - fn.N(q, qd, p_n)
     return dM @ qdd + dC @ qd + dN
+
+
+def true_plant(t, p, scales):
+    """The plant the loop controls at ``t``: ``(p_true, d)`` of Section 4 with runtime scales.
+
+    The one home of the "true plant" expressions used by every closed loop (continuous, sampled)
+    and by the bound checker, so that ``scales = (ext_scale, unc_scale)`` can be a runtime input
+    and one Function serves both test conditions::
+
+        p_true = p + unc_scale (true_params_1(t, p) - p),    d = ext_scale d_ext_1(t)
+
+    where ``true_params_1``, ``d_ext_1`` are :class:`Disturbance` ``(1, 1)``: the perturbation is
+    affine in the scale, so this equals ``Disturbance(ext, unc)`` in exact arithmetic (the
+    reading of "0.5 and 8 times more disturbance": docs/scenario.md).
+
+    Parameters
+    ----------
+    t : casadi.SX or casadi.MX or float
+        Scalar time.
+    p : casadi.SX or casadi.DM
+        Base (nominal) parameter vector, :data:`casmm.params.PARAM_NAMES` order.
+    scales : casadi.SX or array_like
+        ``(ext_scale, unc_scale)``.
+
+    Returns
+    -------
+    tuple
+        ``(p_true, d)``: the true parameters and the additive disturbance of eq. (1).
+    """
+    base = Disturbance(1.0, 1.0)
+    p_true = p + scales[1] * (base.true_params(t, p) - p)
+    d = scales[0] * base.d_ext(t)
+    return p_true, d

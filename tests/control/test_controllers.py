@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from casmm.control import ModelBasedController, ModelBasedGains, RobustController, load_gains, make_controller
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import Scenario
 from casmm.simulate import ClosedLoop, SimOptions
 

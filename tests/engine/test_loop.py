@@ -22,7 +22,7 @@ from casmm.engine import (TIP_RADIUS, mass_model_difference, nonholonomic_slip, 
                           state_from_engine, wall_contact)
 from casmm.metrics import METRIC_KEYS
 from casmm.model.surfaces import Plane
-from casmm.params import Gains
+from casmm.control.gains import Gains
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
 from casmm.simulate import ClosedLoop, SimOptions
 from tests.helpers import random_states

@@ -1,0 +1,55 @@
+"""The one vocabulary of modes: every layer names plants, contact models, force measurements and
+backends with these words, and checks a user's choice with :func:`check_mode`.
+
+Each layer supports a subset (a continuous loop has no compliant wall yet, the sampled loop has
+no unilateral contact) and says which with a tuple drawn from these names, so a word means the
+same thing in the simulator, the sampled loop, the C export, the studies and the CLI.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from casmm.errors import ConfigError
+
+__all__ = ["Plant", "Contact", "ForceMeasurement", "Backend", "ControllerName", "PLANTS", "CONTACT_MODES",
+           "CONTACT_ALIASES", "FORCE_MEASUREMENTS", "BACKENDS", "CONTROLLER_NAMES", "check_mode"]
+
+#: Plant fidelity: the reduced-order task-space model (14) or the joint-space model (6).
+Plant = Literal["task", "joint"]
+PLANTS: tuple[str, ...] = ("task", "joint")
+
+#: Contact model. ``scheduled``: bilateral rigid contact on the paper's schedule [T1, T2), the
+#: state projected onto the wall at T1 (the paper's reduced model). ``unilateral``: rigid wall,
+#: contact when the tip reaches it, release when the wall would pull. ``compliant``: a
+#: spring-damper wall, no constraint.
+Contact = Literal["scheduled", "unilateral", "compliant"]
+CONTACT_MODES: tuple[str, ...] = ("scheduled", "unilateral", "compliant")
+#: Older words still accepted: the C export and the sampled loop called scheduled contact "rigid".
+CONTACT_ALIASES = {"rigid": "scheduled"}
+
+#: What the controller sees as the contact force. ``algebraic``: the current force (the loop is
+#: solved exactly); ``delayed``: the previous sample's; ``filtered``: a first-order sensor.
+ForceMeasurement = Literal["algebraic", "delayed", "filtered"]
+FORCE_MEASUREMENTS: tuple[str, ...] = ("algebraic", "delayed", "filtered")
+
+#: How a CasADi Function is evaluated: the virtual machine or generated, compiled C.
+Backend = Literal["vm", "compiled"]
+BACKENDS: tuple[str, ...] = ("vm", "compiled")
+
+ControllerName = Literal["robust", "model-based"]
+CONTROLLER_NAMES: tuple[str, ...] = ("robust", "model-based")
+
+
+def check_mode(field: str, value, allowed: tuple[str, ...], aliases: dict | None = None) -> str:
+    """The canonical name of ``value`` if it is one of ``allowed`` (after ``aliases``).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` and the allowed words.
+    """
+    name = (aliases or {}).get(value, value) if isinstance(value, str) else value
+    if not isinstance(name, str) or name not in allowed:
+        raise ConfigError(f"{field}: expected one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return name
