@@ -70,12 +70,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from casmm.control.base import ControlSignals, Controller
+from casmm.control.base import Controller
 from casmm.model import model_functions, reduced_functions
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.plant import PLANTS, make_plant
 from casmm.scenario import DESIRED_OUTPUTS, Disturbance, Scenario, lazy_trajectory_function, trajectory_function
 from casmm.simulate import SimResult
+from casmm.control.function import controller_step_function
 from casmm.errors import ExportError
 
 __all__ = ["controller_step_function", "plant_step_function", "plant_measure_function", "compliant_wall_force",
@@ -153,41 +154,6 @@ def _check_controller(controller):
 def _check_scenario(scenario):
     if not isinstance(scenario, Scenario):
         raise ExportError(f"scenario: expected a casmm Scenario, got {type(scenario).__name__}")
-
-
-def controller_step_function(controller: Controller, scenario: Scenario) -> ca.Function:
-    """``casmm_ctrl_step`` (SX) for ``controller`` on ``scenario``'s trajectory and surface (module docstring).
-
-    The gains are the runtime input ``g``, so the Function depends only on
-    the controller's class, the trajectory and the surface (cached on those).
-    """
-    _check_controller(controller)
-    _check_scenario(scenario)
-    key = (type(controller), controller.n_xc, controller.n_g, scenario.trajectory, scenario.surface)
-    if key not in _CTRL_CACHE:
-        _CTRL_CACHE[key] = _controller_step(controller, *key[1:])
-    return _CTRL_CACHE[key]
-
-
-# (controller class, n_xc, n_g, trajectory, surface) -> Function; the gains are a runtime input
-_CTRL_CACHE: dict = {}
-
-
-def _controller_step(controller, n_xc, n_g, trajectory, surface):
-    q, nu, lam, t, dt = ca.SX.sym("q", 5), ca.SX.sym("nu", 4), ca.SX.sym("lambda_h"), ca.SX.sym("t"), ca.SX.sym("dt")
-    xc, g, p = ca.SX.sym("e0", n_xc), ca.SX.sym("g", n_g), ca.SX.sym("p", _NP)
-    ref = dict(zip(DESIRED_OUTPUTS, trajectory_function(trajectory, surface)(t)))
-    sig = ControlSignals(t=t, q=q, nu=nu, xc=xc, lam=lam, contact=ref["contact_phase"], ref=ref, g=g, p=p,
-                         model=model_functions(), reduced=reduced_functions(surface))
-    out = controller.law(sig)
-    if out.xc_dot.shape != (n_xc, 1) and not (n_xc == 0 and out.xc_dot.numel() == 0):
-        raise ExportError(f"controller {controller.name}: xc_dot has shape {out.xc_dot.shape}, expected ({n_xc}, 1)")
-    e0_next = xc + dt * out.xc_dot if n_xc else ca.SX(0, 1)
-    lam_c = out.signals.get("lambda_c", ca.SX(0))
-    return ca.Function("casmm_ctrl_step", [q, nu, lam, t, dt, xc, g, p],
-                       [ca.densify(out.tau), ca.densify(e0_next), ca.densify(lam_c)],
-                       ["q", "nu", "lambda_h", "t", "dt", "e0", "g", "p"], ["tau", "e0_next", "lambda_c"],
-                       {"cse": True})
 
 
 def _check_plant(plant, contact, substeps):

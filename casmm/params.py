@@ -24,14 +24,12 @@ Readings of Table 4/5 (see docs/model.md):
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from dataclasses import dataclass, field, fields
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-from casmm._validate import as_positive_diagonal, as_vector
+from casmm._validate import as_vector
 
 __all__ = ["RobotParams", "InitialState", "PARAM_NAMES", "EE_HEIGHT_READINGS"]
 

@@ -22,8 +22,6 @@ import numpy as np
 
 from casmm.control import make_controller
 from casmm.metrics import METRIC_KEYS, PAPER_TABLE6
-from casmm.params import InitialState, RobotParams
-from casmm.control.gains import Gains
 from casmm.scenario import Scenario, continuity_report, format_continuity_report
 from casmm.simulate import ClosedLoop, SimOptions, SimResult
 

@@ -18,7 +18,6 @@ the wall when ``lambda_c > 0``.
 
 from __future__ import annotations
 
-import casadi as ca
 
 from casmm.control.base import ControlOutput, Controller, ControlSignals
 from casmm.control.gains import Gains, split_gains

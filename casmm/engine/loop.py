@@ -55,7 +55,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from casmm.control.base import ControlSignals, Controller
+from casmm.control.base import Controller
 from casmm.engine.checks import set_state
 from casmm.engine.scene import NAMES, TIP_RADIUS, platform_masses, rolling_scene_mjcf
 from casmm.model import model_functions, reduced_functions
@@ -63,6 +63,7 @@ from casmm.model.surfaces import Plane
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
 from casmm.simulate import DataFields
+from casmm.control.function import controller_function
 from casmm.errors import EngineDiverged
 
 __all__ = ["MODES", "ENGINE_FORCE_MEASUREMENTS", "FORCE_SOURCES", "CascadeSettings", "EngineOptions",
@@ -235,33 +236,6 @@ class EngineOptions:
 
 
 # --------------------------------------------------------------------------- Functions
-def controller_function(controller: Controller, scenario: Scenario) -> ca.Function:
-    """ONE Function for ``controller.law`` with the scenario's reference evaluated from ``t``.
-
-    ``casmm_controller(t, q, nu, xc, lam_meas, contact, g, p) -> (tau, xc_dot)``. ``p`` is the
-    controller's (nominal) parameter vector, ``g`` its gain vector. Both outputs must be affine
-    in ``lam_meas`` (the same requirement ClosedLoop checks), which the engine loop uses to
-    solve the force loop in ``algebraic`` mode.
-    """
-    if not isinstance(controller, Controller):
-        raise ValueError(f"controller: expected a casmm Controller, got {type(controller).__name__}")
-    t = ca.SX.sym("t")
-    q, nu = ca.SX.sym("q", 5), ca.SX.sym("nu", 4)
-    xc = ca.SX.sym("xc", controller.n_xc)
-    lam, c = ca.SX.sym("lam_meas"), ca.SX.sym("contact")
-    g, p = ca.SX.sym("g", controller.n_g), ca.SX.sym("p", len(PARAM_NAMES))
-    vals = dict(zip(DESIRED_OUTPUTS, trajectory_function(scenario.trajectory, scenario.surface)(t)))
-    sig = ControlSignals(t=t, q=q, nu=nu, xc=xc, lam=lam, contact=c, ref={k: vals[k] for k in _REF_KEYS}, g=g, p=p,
-                         model=model_functions(), reduced=reduced_functions(scenario.surface))
-    out = controller.law(sig)
-    xc_dot = out.xc_dot if out.xc_dot.numel() else ca.SX(controller.n_xc, 1)
-    for name, e in (("torque", out.tau), ("xc_dot", xc_dot)):
-        if ca.depends_on(ca.jacobian(e, lam), lam):
-            raise ValueError(f"controller {controller.name}: {name} must be affine in the measured force")
-    return ca.Function("casmm_controller", [t, q, nu, xc, lam, c, g, p], [out.tau, xc_dot],
-                       ["t", "q", "nu", "xc", "lam_meas", "contact", "g", "p"], ["tau", "xc_dot"], {"cse": True})
-
-
 @functools.lru_cache(maxsize=None)
 def model_rate_function(surface) -> ca.Function:
     """casmm's joint-space model (6) under a torque and a measured wall force:
