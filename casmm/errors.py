@@ -9,7 +9,7 @@ written against the built-ins keeps working.
 from __future__ import annotations
 
 __all__ = ["CasmmError", "ConfigError", "SingularConfigurationError", "DivergenceError", "EngineDiverged",
-           "CompileError", "ExportError", "CliError"]
+           "CompileError", "ExportError", "CliError", "NearSingularWarning"]
 
 
 class CasmmError(Exception):
@@ -63,3 +63,7 @@ class ExportError(ConfigError):
 
 class CliError(CasmmError):
     """A command-line usage error reported as one line on stderr (exit status 2)."""
+
+
+class NearSingularWarning(UserWarning):
+    """``J_jt`` is regular but badly conditioned: task-space terms are huge and lose digits."""

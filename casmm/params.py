@@ -29,9 +29,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from casmm._validate import as_vector
+from casmm._validate import as_number, as_vector
+from casmm.errors import ConfigError
 
-__all__ = ["RobotParams", "InitialState", "PARAM_NAMES", "EE_HEIGHT_READINGS"]
+__all__ = ["RobotParams", "InitialState", "PARAM_NAMES", "EE_HEIGHT_READINGS", "check_param_vector"]
 
 #: Order of the symbolic parameter vector ``p`` used by every model Function.
 PARAM_NAMES: tuple[str, ...] = (
@@ -49,6 +50,27 @@ PARAM_NAMES: tuple[str, ...] = (
 EE_HEIGHT_READINGS = ("table5", "eq40")
 
 _POSITIVE = {"m_p", "m_1", "m_2", "l", "r_w", "l_1", "l_2"}
+
+
+def check_param_vector(p, name: str = "p") -> np.ndarray:
+    """A raw parameter vector (:data:`PARAM_NAMES` order) checked as :class:`RobotParams` checks its fields.
+
+    The model Functions take ``p`` as a plain vector (so the true plant can vary it in time); a
+    public numpy entry point that accepts one checks it here, so a negative mass cannot produce an
+    indefinite ``M`` silently.
+
+    Raises
+    ------
+    ConfigError
+        Wrong length, NaN/inf, booleans, a non-positive mass or length, a negative inertia.
+    """
+    v = as_vector(f"{name} (RobotParams.vector() order, {len(PARAM_NAMES)} numbers)", p, len(PARAM_NAMES))
+    for i, key in enumerate(PARAM_NAMES):
+        if key in _POSITIVE and not v[i] > 0:
+            raise ConfigError(f"{name}[{i}] ({key}): must be > 0, got {v[i]!r}")
+        if key not in ("z_cog", "z_arm") and v[i] < 0:
+            raise ConfigError(f"{name}[{i}] ({key}): must be >= 0, got {v[i]!r}")
+    return v
 
 
 @dataclass(frozen=True)
@@ -94,10 +116,8 @@ class RobotParams:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(float(v)):
-                raise ValueError(f"RobotParams.{f.name}: expected a finite number, got {v!r}")
-            object.__setattr__(self, f.name, float(v))
+            v = as_number(f"RobotParams.{f.name}", getattr(self, f.name))
+            object.__setattr__(self, f.name, v)
             if f.name in _POSITIVE and v <= 0:
                 raise ValueError(f"RobotParams.{f.name}: must be > 0, got {v}")
             if v < 0 and f.name not in ("z_cog", "z_arm"):

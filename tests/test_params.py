@@ -82,3 +82,35 @@ def test_gains_table5_and_validation(tmp_path):
     path.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         Gains.from_file(path)
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: RobotParams(m_p=True), "RobotParams.m_p"),
+    (lambda: RobotParams(l_1="0.5"), "RobotParams.l_1"),
+    (lambda: RobotParams(g=float("nan")), "RobotParams.g"),
+    (lambda: Gains(k=[True, True, True]), "Gains.k"),
+    (lambda: Gains(alpha1="abc"), "Gains.alpha1"),
+    (lambda: InitialState(x=None), "InitialState"),
+])
+def test_booleans_strings_and_nan_are_not_numbers(make, field):
+    """``True`` read as 1.0 (e.g. JSON ``[true, true, true]``) is a silent wrong input: refused."""
+    from casmm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=field):
+        make()
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: __import__("casmm").Plane("abc"), "Plane.x_surface"),
+    (lambda: __import__("casmm").Plane(float("inf")), "Plane.x_surface"),
+    (lambda: __import__("casmm").TiltedPlane(point=(float("nan"), 0, 1)), "TiltedPlane.point"),
+    (lambda: __import__("casmm").TiltedPlane(normal=(1, 0)), "TiltedPlane.normal"),
+    (lambda: __import__("casmm").Cylinder(radius=float("inf")), "Cylinder.radius"),
+    (lambda: __import__("casmm").Cylinder(radius=-1.0), "Cylinder.radius"),
+    (lambda: __import__("casmm").Cylinder(x_c=True), "Cylinder.x_c"),
+])
+def test_surfaces_name_the_bad_field(make, field):
+    from casmm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=field):
+        make()

@@ -14,6 +14,7 @@ generalized velocity, ``nu`` (4) combined joint-space velocity
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Mapping
 
 import casadi as ca
@@ -26,8 +27,8 @@ from casmm.model.lagrange import christoffel_coriolis, kinetic_energy, mass_matr
 from casmm.model.reduced import reduced_terms
 from casmm.model.surfaces import Plane, Surface
 from casmm.model.taskspace import task_space_terms
-from casmm.params import PARAM_NAMES, RobotParams
-from casmm.errors import SingularConfigurationError
+from casmm.params import PARAM_NAMES, RobotParams, check_param_vector
+from casmm.errors import NearSingularWarning, SingularConfigurationError
 
 __all__ = ["MobileManipulator", "ReducedModel", "FunctionSet", "SingularConfigurationError",
            "model_functions", "reduced_functions"]
@@ -37,6 +38,10 @@ N_Q, N_J, C_T, C_H, N_P = 5, 4, 3, 1, len(PARAM_NAMES)
 #: Smallest singular value of J_jt accepted by the numpy API; below it the
 #: pseudo-inverse of eq. (8) amplifies round-off beyond 1e-6 relative.
 SINGULAR_TOL = 1e-8
+#: Above SINGULAR_TOL but below this, ``check_regular`` warns (:class:`~casmm.errors.NearSingularWarning`):
+#: |M_T| grows like 1/sigma_min^2 (1e8 at 1e-4 against ~10 at the paper's configurations,
+#: where sigma_min ~ 0.3-1), so results there have lost about half their digits.
+NEAR_SINGULAR_TOL = 1e-4
 
 
 class FunctionSet(Mapping):
@@ -201,7 +206,7 @@ def reduced_functions(surface: Surface) -> FunctionSet:
 
 class _NumpyMixin:
     def _p(self, p):
-        return self._pvec if p is None else as_vector("p", p, N_P)
+        return self._pvec if p is None else check_param_vector(p)
 
     @staticmethod
     def _q(q):
@@ -297,7 +302,7 @@ class MobileManipulator(_NumpyMixin):
 
     # -------------------------------------------------------------- eq. (9)
     def check_regular(self, q, p=None) -> float:
-        """Smallest singular value of ``J_jt``; raise if below :data:`SINGULAR_TOL`."""
+        """Smallest singular value of ``J_jt``; raise if below :data:`SINGULAR_TOL`, warn below :data:`NEAR_SINGULAR_TOL`."""
         J = self._np(self.fn.J_jt(self._q(q), self._p(p)))
         smin = float(np.linalg.svd(J, compute_uv=False)[-1])
         if not smin > SINGULAR_TOL:
@@ -305,6 +310,10 @@ class MobileManipulator(_NumpyMixin):
                 f"q={np.round(self._q(q), 6).tolist()}: J_jt is singular (sigma_min={smin:.3g} <= "
                 f"{SINGULAR_TOL}); the pseudo-inverse of eq. (8) and the task-space model are undefined"
             )
+        if smin < NEAR_SINGULAR_TOL:
+            warnings.warn(f"q={np.round(self._q(q), 6).tolist()}: J_jt is nearly singular (sigma_min={smin:.3g} < "
+                          f"{NEAR_SINGULAR_TOL}); task-space terms scale like 1/sigma_min^2 and lose digits",
+                          NearSingularWarning, stacklevel=3)
         return smin
 
     def task_space(self, q, nu, p=None) -> dict:

@@ -23,6 +23,9 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from casmm._validate import as_number, as_vector
+from casmm.errors import ConfigError
+
 __all__ = ["Surface", "Plane", "TiltedPlane", "Cylinder", "surface_from_name"]
 
 
@@ -54,8 +57,7 @@ class Plane(Surface):
     x_surface: float = 2.0
 
     def __post_init__(self):
-        if not math.isfinite(self.x_surface):
-            raise ValueError(f"Plane.x_surface: expected a finite number, got {self.x_surface}")
+        object.__setattr__(self, "x_surface", as_number("Plane.x_surface", self.x_surface))
 
     def theta(self, X):
         x, _, _ = _world(X)
@@ -73,17 +75,17 @@ class TiltedPlane(Surface):
     normal: tuple = (-0.9, 0.0, 0.1)
 
     def __post_init__(self):
-        if len(self.point) != 3 or len(self.normal) != 3:
-            raise ValueError("TiltedPlane.point/normal: expected 3 numbers each (world x, y, z)")
-        nrm = math.sqrt(sum(c * c for c in self.normal))
+        point = as_vector("TiltedPlane.point (world x, y, z)", self.point, 3)
+        normal = as_vector("TiltedPlane.normal (world x, y, z)", self.normal, 3)
+        nrm = math.sqrt(sum(float(c) * float(c) for c in normal))
         if not nrm > 0:
-            raise ValueError("TiltedPlane.normal: must be non-zero")
-        n = tuple(float(c) / nrm for c in self.normal)
+            raise ConfigError("TiltedPlane.normal: must be non-zero")
+        n = tuple(float(c) / nrm for c in normal)
         if abs(n[0]) < 1e-6:
-            raise ValueError("TiltedPlane.normal: x-component must be non-zero so x_e = Omega(y_e, z_e) "
+            raise ConfigError("TiltedPlane.normal: x-component must be non-zero so x_e = Omega(y_e, z_e) "
                              "exists (Assumption 5)")
         object.__setattr__(self, "normal", n)
-        object.__setattr__(self, "point", tuple(float(c) for c in self.point))
+        object.__setattr__(self, "point", tuple(float(c) for c in point))
 
     def theta(self, X):
         x, y, z = _world(X)
@@ -105,8 +107,9 @@ class Cylinder(Surface):
     radius: float = 0.5
 
     def __post_init__(self):
-        if not self.radius > 0:
-            raise ValueError(f"Cylinder.radius: must be > 0, got {self.radius}")
+        object.__setattr__(self, "x_c", as_number("Cylinder.x_c", self.x_c))
+        object.__setattr__(self, "y_c", as_number("Cylinder.y_c", self.y_c))
+        object.__setattr__(self, "radius", as_number("Cylinder.radius", self.radius, positive=True))
 
     def theta(self, X):
         x, y, _ = _world(X)
@@ -121,5 +124,5 @@ def surface_from_name(name: str, **kwargs) -> Surface:
     """Build a surface by name (``plane``, ``tilted``, ``cylinder``)."""
     table = {"plane": Plane, "tilted": TiltedPlane, "cylinder": Cylinder}
     if name not in table:
-        raise ValueError(f"surface: expected one of {sorted(table)}, got {name!r}")
+        raise ConfigError(f"surface: expected one of {sorted(table)}, got {name!r}")
     return table[name](**kwargs)

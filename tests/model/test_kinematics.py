@@ -55,3 +55,47 @@ def test_singular_configuration_is_reported(mm):
     q = np.array([0.0, 0.0, 0.0, 0.0, np.pi / 2])  # arm straight up: tip cannot move radially
     with pytest.raises(SingularConfigurationError, match="J_jt is singular"):
         mm.task_space(q, np.zeros(4))
+
+
+def test_near_singular_configuration_warns_and_regular_one_does_not(mm):
+    """Just above SINGULAR_TOL the task-space terms are huge: the user is told, not left guessing."""
+    import warnings
+
+    from casmm.errors import NearSingularWarning
+    from casmm.model.robot import NEAR_SINGULAR_TOL, SINGULAR_TOL
+
+    # theta_2 = pi/2 + eps: sigma_min of J_jt is proportional to eps near the straight-up arm
+    for eps in (1e-6, 1e-3):
+        q = np.array([0.0, 0.0, 0.0, 0.0, np.pi / 2 + eps])
+        smin = np.linalg.svd(mm.fn.J_jt(q, mm._pvec).full(), compute_uv=False)[-1]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out = mm.task_space(q, np.zeros(4))
+        near = [w for w in caught if issubclass(w.category, NearSingularWarning)]
+        assert SINGULAR_TOL < smin
+        assert bool(near) == (smin < NEAR_SINGULAR_TOL), (eps, smin)
+        if near:
+            assert "nearly singular" in str(near[0].message)
+            assert np.abs(out["M_T"]).max() > 1e6  # what the warning is about
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NearSingularWarning)
+        mm.task_space(np.array([0.0, 0.0, 0.0, 0.3, 0.4]), np.zeros(4))
+
+
+def test_raw_parameter_vector_is_checked_like_robot_params(mm):
+    """A negative mass in a raw ``p`` would give an indefinite M; it is refused, naming the entry."""
+    from casmm import InitialState, RobotParams
+
+    v = RobotParams.paper().vector()
+    v[1] = -2.0
+    with pytest.raises(ValueError, match=r"p\[1\] \(m_1\): must be > 0"):
+        mm.mass_matrix(InitialState.paper().q0, p=v)
+    v = RobotParams.paper().vector()
+    v[4] = -0.1
+    with pytest.raises(ValueError, match=r"I_p_xx\): must be >= 0"):
+        mm.mass_matrix(InitialState.paper().q0, p=v)
+    with pytest.raises(ValueError, match="25 numbers"):
+        mm.mass_matrix(InitialState.paper().q0, p=v[:-1])
+    # the checked path returns what the default path returns
+    q0 = InitialState.paper().q0
+    assert np.array_equal(mm.mass_matrix(q0, p=RobotParams.paper().vector()), mm.mass_matrix(q0))
