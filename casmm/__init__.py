@@ -10,7 +10,7 @@ from casmm.model import (Cylinder, MobileManipulator, Plane, ReducedModel, Singu
 from casmm.params import PARAM_NAMES, InitialState, RobotParams
 from casmm.control.gains import Gains
 from casmm.scenario import Disturbance, PaperTrajectory, Scenario
-from casmm.simulate import ClosedLoop, SimOptions, SimResult, simulate
+from casmm.loop import ClosedLoop, SimOptions, SimResult, simulate
 
 __version__ = "0.1.0"
 

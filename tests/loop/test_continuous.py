@@ -9,7 +9,8 @@ import pytest
 
 from casmm.control import ModelBasedController, RobustController
 from casmm.scenario import Scenario
-from casmm.simulate import ClosedLoop, SimOptions, rk4_stability_factor
+from casmm.errors import ConfigError, DivergenceError
+from casmm.loop import ClosedLoop, SimOptions, rk4_stability_factor
 
 #: The paper: "the maximum absolute error of force tracking is less than 0.017".
 PAPER_FORCE_BOUND = 0.017
@@ -133,8 +134,9 @@ def test_unilateral_contact_starts_when_the_tip_arrives():
 def test_delayed_force_measurement_with_paper_gain_diverges_with_clear_error():
     """K_lambda = 12250 with a one-step-old force: lambda_k ~ -K_lambda lambda_{k-1}, violently unstable."""
     loop = ClosedLoop(RobustController(), Scenario.paper(1), SimOptions(force_measurement="delayed"))
-    with pytest.raises(FloatingPointError, match="simulation diverged"):
+    with pytest.raises(DivergenceError, match="simulation diverged") as info:
         loop.run()
+    assert isinstance(info.value, FloatingPointError)  # what code written against the built-in catches
 
 
 def test_joint_plant_condition2_needs_substeps_and_says_so():
@@ -153,5 +155,15 @@ def test_rk4_stability_factor():
                                       ({"substeps": 0}, "SimOptions.substeps"),
                                       ({"baumgarte": -1.0}, "SimOptions.baumgarte")])
 def test_bad_options(kw, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ConfigError, match=match):
         SimOptions(**kw)
+
+
+def test_bad_backend_and_inputs():
+    loop = ClosedLoop(RobustController(), Scenario.nominal())
+    with pytest.raises(ConfigError, match="backend: expected one of 'vm', 'compiled'"):
+        loop.horizon_function("jit")
+    with pytest.raises(ConfigError, match="scales"):
+        loop.inputs(scales=(1.0,))
+    with pytest.raises(ConfigError, match="controller: expected a casmm Controller"):
+        ClosedLoop("robust", Scenario.nominal())

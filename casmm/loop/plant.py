@@ -1,4 +1,4 @@
-"""Plant fidelities behind one interface, with the wall as a constraint.
+"""Plant fidelities behind one interface, with the wall as a constraint (or a contact law).
 
 ``task``  — the paper's own plant: the reduced-order model (14) is
             integrated in ``u`` and the configuration follows from
@@ -19,6 +19,9 @@ paper's controller is solved exactly together with the constraint
 (one linear KKT system per evaluation). Drift of the constraint is held by
 Baumgarte stabilisation ``u2'' = -2 beta u2' - beta^2 u2`` and, at contact
 onset, by projecting the state onto the constraint manifold.
+
+:func:`compliant_wall_force` is the alternative to the constraint: a spring-damper wall law whose
+force enters the same equations as ``lam_ext`` (the sampled loop's ``compliant`` contact).
 """
 
 from __future__ import annotations
@@ -28,10 +31,11 @@ import functools
 import casadi as ca
 import numpy as np
 
+from casmm import modes
 from casmm._linalg import spd_solve
 from casmm.model import model_functions, reduced_functions
 
-__all__ = ["Plant", "TaskPlant", "JointPlant", "make_plant", "PLANTS"]
+__all__ = ["Plant", "TaskPlant", "JointPlant", "make_plant", "PLANTS", "compliant_wall_force"]
 
 #: Newton iterations of the position projection at contact onset; the gap
 #: is O(1 cm) and the map quadratic, so 3 steps reach round-off.
@@ -187,11 +191,29 @@ class JointPlant(Plant):
         return np.r_[q0, 0.0, 0.0, nu0]
 
 
-PLANTS = {"task": TaskPlant, "joint": JointPlant}
+#: Plant class by fidelity name (the names of :data:`casmm.modes.PLANTS`).
+PLANTS = dict(zip(modes.PLANTS, (TaskPlant, JointPlant)))
 
 
 def make_plant(fidelity: str, surface) -> Plant:
-    """Plant by fidelity name (``task`` or ``joint``)."""
-    if fidelity not in PLANTS:
-        raise ValueError(f"plant: expected one of {sorted(PLANTS)}, got {fidelity!r}")
-    return PLANTS[fidelity](surface)
+    """Plant by fidelity name (``task`` or ``joint``).
+
+    Raises
+    ------
+    ConfigError
+        For any other name.
+    """
+    return PLANTS[modes.check_mode("plant", fidelity, modes.PLANTS)](surface)
+
+
+def compliant_wall_force(gap, gap_rate, wall):
+    """Normal force of the compliant wall (N), SX: ``max(0, k_w gap + c_w gap')`` inside, 0 outside.
+
+    Kelvin-Voigt spring-damper on the penetration ``gap = u2`` (m, > 0 inside
+    the wall, :meth:`Plant.gap`) with ``wall = (k_w, c_w)``. The
+    clip at 0 keeps the wall from pulling when the tip leaves faster than the
+    spring relaxes (the damper would otherwise glue it); outside (gap <= 0)
+    there is no force, so contact starts and ends by itself.
+    """
+    k_w, c_w = wall[0], wall[1]
+    return ca.if_else(gap > 0, ca.fmax(0, k_w * gap + c_w * gap_rate), 0)

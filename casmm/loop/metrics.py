@@ -37,7 +37,7 @@ PAPER_TABLE6 = {
 
 
 def compute_metrics(res) -> dict:
-    """All metrics of a :class:`~casmm.simulate.SimResult` as a flat dict of floats."""
+    """All metrics of a :class:`~casmm.loop.continuous.SimResult` (or any record with the same fields) as a flat dict of floats."""
     X, Xd = res.X_T, res.X_d
     err = Xd - X
     rmse = np.sqrt(np.mean(err ** 2, axis=0))          # X_T order (y, z, x)

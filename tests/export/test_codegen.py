@@ -23,14 +23,14 @@ import numpy as np
 import pytest
 
 from casmm.cli import main
-from casmm.codegen import (C_WARN_FLAGS, LOOP_OUTPUTS, ExportError, SampledLoop, controller_step_function, export,
-                           function_sha256, plant_step_function, read_rows, result_from_arrays, write_rows)
 from casmm.compiled import compiler_available
-from casmm.control import ModelBasedController, RobustController
-from casmm.params import PARAM_NAMES, RobotParams
+from casmm.control import RobustController
+from casmm.control.function import controller_step_function
 from casmm.control.gains import Gains
+from casmm.export import C_WARN_FLAGS, ExportError, export, function_sha256, read_rows, write_rows
+from casmm.loop import LOOP_OUTPUTS, ClosedLoop, SampledLoop, plant_step_function, result_from_arrays
+from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import Scenario
-from casmm.simulate import ClosedLoop
 from tests.helpers import SEED, random_states
 
 REL_TOL = 1e-12
@@ -317,38 +317,24 @@ def test_foreign_folder_is_not_replaced(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]
 
 
-def test_bad_loop_options_name_the_option():
-    sc = Scenario.paper(1)
-    with pytest.raises(ExportError, match="filter_tau: a sensor filter needs delay >= 1"):
-        SampledLoop(ModelBasedController(), sc, filter_tau=0.01)
-    with pytest.raises(ExportError, match="delay: expected an integer"):
-        SampledLoop(ModelBasedController(), sc, delay=-1)
-    with pytest.raises(ExportError, match="dt: T3 = 12"):
-        SampledLoop(ModelBasedController(), sc, dt=7e-4)
-    with pytest.raises(ExportError, match="contact: expected one of"):
-        plant_step_function("task", sc, contact="soft")
+def test_bad_export_options_name_the_option():
+    """A bad loop setting given to export is an ExportError (the CLI's one line), naming the option."""
     with pytest.raises(ExportError, match="plant: expected one of"):
         export("/tmp/never-written", plant="rigid")
+    with pytest.raises(ExportError, match="filter_tau: a sensor filter needs delay >= 1"):
+        export("/tmp/never-written", filter_tau=0.01, reference=False)
+    with pytest.raises(ExportError, match="contact: expected one of"):
+        export("/tmp/never-written", contact="soft", reference=False)
     assert not Path("/tmp/never-written").exists()
 
 
-# ------------------------------------------------------------------------------------- sensor models
-
-def test_delayed_and_filtered_force_measurement_follow_their_rules():
-    """delay d: the controller sees lambda_h(k-d); filter: m(k) = (1-beta) m(k-1) + beta lambda_h(k-1)."""
-    sc = Scenario.paper(1)
-    for delay, tau_f in ((1, None), (2, None), (1, 0.02)):
-        lp = SampledLoop(RobustController(), sc, delay=delay, filter_tau=tau_f)
-        gains = Gains(K_lambda=0.5)  # within the one-sample limit K_lambda < 1
-        res = lp.run(n_steps=60, t0=2.99, gains=gains)  # across the contact onset at 3 s
-        lam_h, lam_m = res.lambda_h, res.lambda_meas
-        assert np.abs(lam_h[20:]).max() > 0.1  # in contact, a real force
-        if tau_f is None:
-            assert np.array_equal(lam_m[delay:], lam_h[:-delay])
-        else:
-            beta = 1 - np.exp(-lp.dt / tau_f)
-            np.testing.assert_allclose(lam_m[1:], (1 - beta) * lam_m[:-1] + beta * lam_h[:-1], rtol=1e-14,
-                                       atol=1e-15)
+def test_export_writes_the_contact_word_it_was_given(tmp_path):
+    """``rigid`` (the default) and ``scheduled`` build the same Functions; the header says which word."""
+    a = export(tmp_path / "a", reference=False)
+    b = export(tmp_path / "b", contact="scheduled", reference=False)
+    assert a.manifest["functions"] == b.manifest["functions"]
+    assert a.manifest["plant"]["contact"] == "rigid" and b.manifest["plant"]["contact"] == "scheduled"
+    assert '#define CASMM_CONTACT "rigid"' in (tmp_path / "a" / "casmm_export.h").read_text()
 
 
 def test_compliant_filtered_export_builds_and_checks(tmp_path):

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from casmm.metrics import METRIC_KEYS, PAPER_TABLE6, compute_metrics
-from casmm.simulate import OUTPUTS, SimResult
+from casmm.loop import METRIC_KEYS, OUTPUTS, PAPER_TABLE6, SimResult, compute_metrics
 
 
 def _result(N=1000, dt=1e-3):

@@ -1,16 +1,17 @@
-"""Closed-loop simulation: one CasADi Function per step, ``mapaccum`` over the horizon.
+"""The continuous closed loop: one CasADi Function per step, ``mapaccum`` over the horizon.
 
 The simulator composes a :class:`~casmm.control.base.Controller`, a
-:class:`~casmm.plant.Plant` and a :class:`~casmm.scenario.Scenario` into one
+:class:`~casmm.loop.plant.Plant` and a :class:`~casmm.scenario.Scenario` into one
 symbolic step
 
     x_{k+1}, outputs_k = step(x_k, t_k, g, p_ctrl, p_plant, scales)
 
-(RK4 at the scenario's dt, contact logic at the start of the step) and
-maps it over the horizon with ``mapaccum``. Gains ``g``, the controller's
-nominal parameters ``p_ctrl``, the plant's base parameters ``p_plant`` and
-the disturbance scales ``(ext, unc)`` are runtime inputs, so one Function
-(and one compiled library) serves every gain set and both test conditions.
+(RK4 at the scenario's dt, :func:`~casmm.loop.integrate.rk4_substeps`, the law re-evaluated at
+every stage; contact logic at the start of the step) and maps it over the horizon with
+``mapaccum``. Gains ``g``, the controller's nominal parameters ``p_ctrl``, the plant's base
+parameters ``p_plant`` and the disturbance scales ``(ext, unc)`` are runtime inputs
+(:mod:`casmm.loop.inputs`), so one Function (and one compiled library) serves every gain set and
+both test conditions. The logged signals are :data:`~casmm.loop.signals.OUTPUTS`.
 
 Closed-loop state: ``[plant state, controller state, measured force, contact flag]``.
 
@@ -27,26 +28,29 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from casmm.control.base import ControlSignals, Controller
+from casmm import modes
+from casmm.compiled import compile_function
+from casmm.control import make_controller
+from casmm.control.base import Controller
+from casmm.control.function import REF_KEYS, affine_split, check_controller, check_scenario, law_output
+from casmm.errors import ConfigError, DivergenceError
+from casmm.loop.inputs import INPUT_NAMES, input_symbols, pack_inputs
+from casmm.loop.integrate import (RK4_REAL_LIMIT, first_divergence, onset_projection, rk4_stability_factor,
+                                  rk4_substeps)
+from casmm.loop.metrics import compute_metrics
+from casmm.loop.plant import make_plant
+from casmm.loop.signals import DESIRED_SIZES, OUTPUTS
 from casmm.model import model_functions, reduced_functions
-from casmm.params import PARAM_NAMES, RobotParams
-from casmm.plant import make_plant
-from casmm.scenario import DESIRED_OUTPUTS, Disturbance, Scenario, lazy_trajectory_function, trajectory_function
+from casmm.params import RobotParams
+from casmm.scenario import DESIRED_OUTPUTS, Scenario, lazy_trajectory_function, trajectory_function, true_plant
 
-__all__ = ["SimOptions", "ClosedLoop", "SimResult", "simulate", "CONTACT_MODES", "FORCE_MEASUREMENTS",
-           "BACKENDS", "rk4_stability_factor"]
+__all__ = ["SimOptions", "ClosedLoop", "SimResult", "DataFields", "simulate", "CONTACT_MODES",
+           "FORCE_MEASUREMENTS", "BACKENDS", "OUTPUTS", "REF_KEYS", "rk4_stability_factor", "RK4_REAL_LIMIT"]
 
+#: Contact models of the continuous loop (a subset of :data:`casmm.modes.CONTACT_MODES`).
 CONTACT_MODES = ("scheduled", "unilateral")
-FORCE_MEASUREMENTS = ("algebraic", "delayed", "filtered")
-BACKENDS = ("vm", "compiled")
-
-#: Reference signals a stage needs, in the order of its ``ref`` input.
-REF_KEYS = (("u_d", 3), ("udot_d", 3), ("uddot_d", 3), ("lambda_d", 1))
-
-#: Names and sizes of the per-step outputs (besides the accumulated state).
-OUTPUTS = (("t", 1), ("tau", 4), ("lambda_h", 1), ("lambda_d", 1), ("X_T", 3), ("X_d", 3), ("u", 3),
-           ("u_d", 3), ("q", 5), ("nu", 4), ("e0", 3), ("contact", 1), ("Theta", 1), ("nonholonomic", 1),
-           ("gap_before", 1), ("vn_before", 1))
+FORCE_MEASUREMENTS = modes.FORCE_MEASUREMENTS
+BACKENDS = modes.BACKENDS
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ class SimOptions:
     Attributes
     ----------
     plant : {"task", "joint"}
-        Plant fidelity (see :mod:`casmm.plant`).
+        Plant fidelity (see :mod:`casmm.loop.plant`).
     contact : {"scheduled", "unilateral"}
         ``scheduled``: bilateral contact on [T1, T2) as in the paper, the state
         projected onto the wall at T1. ``unilateral``: contact starts when the
@@ -89,31 +93,15 @@ class SimOptions:
     substeps: int = 1
 
     def __post_init__(self):
-        from casmm.plant import PLANTS
-
-        if self.plant not in PLANTS:
-            raise ValueError(f"SimOptions.plant: expected one of {sorted(PLANTS)}, got {self.plant!r}")
-        if self.contact not in CONTACT_MODES:
-            raise ValueError(f"SimOptions.contact: expected one of {CONTACT_MODES}, got {self.contact!r}")
-        if self.force_measurement not in FORCE_MEASUREMENTS:
-            raise ValueError(f"SimOptions.force_measurement: expected one of {FORCE_MEASUREMENTS}, "
-                             f"got {self.force_measurement!r}")
+        modes.check_mode("SimOptions.plant", self.plant, modes.PLANTS)
+        modes.check_mode("SimOptions.contact", self.contact, CONTACT_MODES)
+        modes.check_mode("SimOptions.force_measurement", self.force_measurement, FORCE_MEASUREMENTS)
         for name in ("filter_tau", "baumgarte"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"SimOptions.{name}: must be a finite number > 0, got {v!r}")
+                raise ConfigError(f"SimOptions.{name}: must be a finite number > 0, got {v!r}")
         if not (isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 100):
-            raise ValueError(f"SimOptions.substeps: expected an integer in [1, 100], got {self.substeps!r}")
-
-
-#: RK4's stability interval on the negative real axis: |R(z)| <= 1 for z in [-2.785, 0].
-RK4_REAL_LIMIT = 2.785293563
-
-
-def rk4_stability_factor(z: np.ndarray) -> np.ndarray:
-    """|R(z)| of classic RK4, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``; stable where <= 1."""
-    z = np.asarray(z, dtype=complex)
-    return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
+            raise ConfigError(f"SimOptions.substeps: expected an integer in [1, 100], got {self.substeps!r}")
 
 
 class DataFields:
@@ -150,8 +138,7 @@ class SimResult(DataFields):
         return self.data["nu"]
 
     def metrics(self) -> dict:
-        from casmm.metrics import compute_metrics
-
+        """:func:`casmm.loop.metrics.compute_metrics` of this run."""
         return compute_metrics(self)
 
 
@@ -177,10 +164,8 @@ class ClosedLoop:
 
     def __init__(self, controller: Controller, scenario: Scenario, options: SimOptions | None = None,
                  params: RobotParams | None = None):
-        if not isinstance(controller, Controller):
-            raise ValueError(f"controller: expected a casmm Controller, got {type(controller).__name__}")
-        if not isinstance(scenario, Scenario):
-            raise ValueError(f"scenario: expected a casmm Scenario, got {type(scenario).__name__}")
+        check_controller(controller)
+        check_scenario(scenario)
         self.controller = controller
         self.scenario = scenario
         self.options = options or SimOptions()
@@ -201,19 +186,13 @@ class ClosedLoop:
         """
         opts = self.options
         xp, xc, x_meas, _ = self._split(x)
-        base = Disturbance(1.0, 1.0)
-        p_true = p_plant + scales[1] * (base.true_params(t, p_plant) - p_plant)
-        d = scales[0] * base.d_ext(t)
+        p_true, d = true_plant(t, p_plant, scales)
         q, nu = self.plant.measure(xp, p_plant)
         lam_sym = ca.SX.sym("lam_meas")
         lam_meas = lam_sym if opts.force_measurement == "algebraic" else x_meas
-        sig = ControlSignals(t=t, q=q, nu=nu, xc=xc, lam=lam_meas, contact=contact, ref=ref, g=g, p=p_ctrl,
-                             model=model_functions(), reduced=reduced_functions(self.scenario.surface))
-        out = self.controller.law(sig)
-        tau0 = ca.substitute(out.tau, lam_sym, 0)
-        tau_lam = ca.jacobian(out.tau, lam_sym)
-        if ca.depends_on(tau_lam, lam_sym):
-            raise ValueError(f"controller {self.controller.name}: torque must be affine in the measured force")
+        out = law_output(self.controller, self.scenario.surface, t=t, q=q, nu=nu, xc=xc, lam=lam_meas,
+                         contact=contact, ref=ref, g=g, p=p_ctrl)
+        tau0, tau_lam = affine_split(out.tau, lam_sym, "torque", self.controller)
         xp_dot, lam = self.plant.ode(xp, tau0, tau_lam, contact, p_true, d, opts.baumgarte)
         tau = tau0 + tau_lam * lam
         xc_dot = ca.substitute(out.xc_dot, lam_sym, lam)
@@ -236,13 +215,10 @@ class ClosedLoop:
         # ---- SX pieces, each one Function (compiled once, called per stage/step)
         x = ca.SX.sym("x", self.n_x)
         t = ca.SX.sym("t")
-        g = ca.SX.sym("g", self.controller.n_g)
-        p_ctrl = ca.SX.sym("p_ctrl", len(PARAM_NAMES))
-        p_plant = ca.SX.sym("p_plant", len(PARAM_NAMES))
-        scales = ca.SX.sym("scales", 2)
+        args = tuple(input_symbols(ca.SX.sym, self.controller.n_g))
+        p_plant = args[2]
         c = ca.SX.sym("contact")
-        args = (g, p_ctrl, p_plant, scales)
-        arg_names = ["g", "p_ctrl", "p_plant", "scales"]
+        arg_names = list(INPUT_NAMES)
         ref_s, ref_v = self._ref_symbols()
         xd, lam, tau = self._closed_loop_rhs(x, t, ref_s, *args, c)
         self.stage = ca.Function("casmm_stage", [x, t, ref_v, *args, c], [xd, lam, tau],
@@ -250,8 +226,7 @@ class ClosedLoop:
                                  {"cse": True})
         self._rhs_sx = (x, t, args, c, self._closed_loop_rhs(x, t, self._ref(t), *args, c)[0])
         # the step's own logic sees the reference at t_k as an input (from the lazy Function)
-        sizes = {"X_d": 3, "Xdot_d": 3, "Xddot_d": 3, "u_d": 3, "udot_d": 3, "uddot_d": 3, "lambda_d": 1,
-                 "contact_phase": 1}
+        sizes = DESIRED_SIZES
         full_ref = {k: ca.SX.sym(k, sizes[k]) for k in DESIRED_OUTPUTS}
         full_ref_v = ca.vertcat(*full_ref.values())
 
@@ -268,12 +243,8 @@ class ClosedLoop:
         onset = new * (1 - prev)
         contact_fn = ca.Function("casmm_contact", [x, t, full_ref_v, *args], [new, onset, gap, vn],
                                  ["x", "t", "ref", *arg_names], ["new", "onset", "gap", "vn"], {"cse": True})
-        xps, ps = ca.SX.sym("xp", npl), ca.SX.sym("p", len(PARAM_NAMES))
-        keep = ca.Function("casmm_keep", [xps, ps], [xps])
-        project = ca.Function("casmm_project", [xps, ps],
-                              [self.plant.project(xps, ps, bilateral=opts.contact == "scheduled")], {"cse": True})
         # evaluated lazily: the projection runs only at the (one or few) contact onsets
-        on_contact = ca.Function.conditional("casmm_onset", [keep], project)
+        on_contact = onset_projection(self.plant, bilateral=opts.contact == "scheduled")
 
         lam0, tau0 = ca.SX.sym("lam0"), ca.SX.sym("tau0", 4)
         q, nu = self.plant.measure(xp, p_plant)
@@ -290,7 +261,7 @@ class ClosedLoop:
         # ---- MX step: contact logic, lazy projection, RK4 over the SX stage
         X = ca.MX.sym("x", self.n_x)
         Tm = ca.MX.sym("t")
-        A = [ca.MX.sym(n, a.shape[0]) for n, a in zip(arg_names, args)]
+        A = input_symbols(ca.MX.sym, self.controller.n_g)
         lazy = lazy_trajectory_function(sc.trajectory, sc.surface)
         R0 = ca.vertcat(*lazy(Tm))
         new_m, onset_m, gap_m, vn_m = contact_fn(X, Tm, R0, *A)
@@ -305,19 +276,12 @@ class ClosedLoop:
         r_start = dict(zip(DESIRED_OUTPUTS, ca.vertsplit(R0, offsets)))
         r0 = ca.vertcat(*[r_start[k] for k, _ in REF_KEYS])
         h = dt / opts.substeps
-        Xs = X0
-        for i in range(opts.substeps):
-            ti = Tm + i * h
-            ri = r0 if i == 0 else ref_at(ti)
-            rh, r1 = ref_at(ti + h / 2), ref_at(ti + h)
-            k1, lam_i, tau_i = self.stage(Xs, ti, ri, *A, new_m)
-            if i == 0:
-                lam0_m, tau0_m = lam_i, tau_i
-            k2 = self.stage(Xs + h / 2 * k1, ti + h / 2, rh, *A, new_m)[0]
-            k3 = self.stage(Xs + h / 2 * k2, ti + h / 2, rh, *A, new_m)[0]
-            k4 = self.stage(Xs + h * k3, ti + h, r1, *A, new_m)[0]
-            Xs = Xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        X1 = Xs
+
+        def refs(i, ti):  # the reference at the sub-step's start, mid-point and end
+            return (r0 if i == 0 else ref_at(ti),), (ref_at(ti + h / 2),), (ref_at(ti + h),)
+
+        X1, (lam0_m, tau0_m) = rk4_substeps(lambda xs, ti, r: self.stage(xs, ti, r, *A, new_m), X0, Tm, h,
+                                            opts.substeps, refs)
         if opts.force_measurement == "delayed":
             i = npl + nc  # the sample taken now is what the next step sees
             X1 = ca.vertcat(X1[0:i], lam0_m, X1[i + 1:])
@@ -336,6 +300,7 @@ class ClosedLoop:
 
     # ------------------------------------------------------------------ running
     def initial_state(self) -> np.ndarray:
+        """The closed-loop state at t = 0: the scenario's initial plant state, zero controller state."""
         init = self.scenario.initial
         xp0 = self.plant.initial_state(init.q0, np.asarray(init.nu0), self.params.vector())
         return np.r_[xp0, self.controller.initial_state(), 0.0, 0.0]
@@ -343,24 +308,17 @@ class ClosedLoop:
     def inputs(self, gains=None, params_ctrl: RobotParams | None = None, params_plant: RobotParams | None = None,
                scales=None) -> dict:
         """Numeric inputs of :attr:`horizon` (defaults: this loop's gains, nominal params, scenario scales)."""
-        dist = self.scenario.disturbance
         return {"x0": self.initial_state(),
                 "t": np.arange(self.scenario.n_steps)[None, :] * self.scenario.dt,
-                "g": self.controller.gain_vector(gains),
-                "p_ctrl": (params_ctrl or self.params).vector(),
-                "p_plant": (params_plant or self.params).vector(),
-                "scales": np.array([dist.ext_scale, dist.unc_scale]) if scales is None else np.asarray(scales, float)}
+                **pack_inputs(self.controller, self.scenario, self.params, gains, params_ctrl, params_plant, scales)}
 
     @functools.cached_property
     def _compiled_horizon(self):
-        from casmm.compiled import compile_function
-
         return compile_function(self.horizon)
 
     def horizon_function(self, backend: str = "vm") -> ca.Function:
         """The horizon Function for ``backend`` (``vm`` or ``compiled``)."""
-        if backend not in BACKENDS:
-            raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+        modes.check_mode("backend", backend, BACKENDS)
         return self.horizon if backend == "vm" else self._compiled_horizon
 
     def run(self, backend: str = "vm", gains=None, params_ctrl=None, params_plant=None, scales=None) -> SimResult:
@@ -368,9 +326,10 @@ class ClosedLoop:
 
         Raises
         ------
-        FloatingPointError
-            If the simulation produced NaN/inf (e.g. an unstable gain set);
-            the message says when it first happened.
+        DivergenceError
+            If the simulation produced NaN/inf or an exploding state (e.g. an unstable gain set);
+            the message says when it first happened and, if so, that RK4 was unstable there.
+            (A ``FloatingPointError``.)
         """
         F = self.horizon_function(backend)
         inp = self.inputs(gains, params_ctrl, params_plant, scales)
@@ -380,10 +339,9 @@ class ClosedLoop:
         X = np.asarray(res[0]).T
         data = {name: np.asarray(val).T.squeeze() if size == 1 else np.asarray(val).T
                 for (name, size), val in zip(OUTPUTS, res[1:])}
-        bad = ~np.isfinite(X).all(axis=1) | (np.abs(X).max(axis=1) > 1e8)
-        if bad.any():
-            k = int(np.argmax(bad))
-            raise FloatingPointError(self._divergence_message(X, k, inp))
+        k = first_divergence(X)
+        if k is not None:
+            raise DivergenceError(self._divergence_message(X, k, inp))
         prov = {"controller": self.controller.name, "gains": self.controller.gains.to_dict() if gains is None
                 else gains.to_dict(), "scenario": self.scenario.name, "options": self.options.__dict__.copy(),
                 "backend": backend, "dt": self.scenario.dt, "scales": inp["scales"].tolist()}
@@ -459,8 +417,6 @@ def simulate(controller="robust", condition: int | None = 1, *, gains=None, plan
     condition : {1, 2, None}
         The paper's test condition (ignored when ``scenario`` is given; None = no disturbance).
     """
-    from casmm.control import make_controller
-
     ctrl = controller if isinstance(controller, Controller) else make_controller(controller, gains)
     if scenario is None:
         scenario = Scenario.nominal() if condition is None else Scenario.paper(condition)

@@ -1,0 +1,408 @@
+"""C export of the controller, the plant and the sampled-data closed loop (docs/export.md).
+
+The product is the three CasADi Functions of the sampled-data loop
+(:mod:`casmm.loop.sampled`): ``casmm_ctrl_step``
+(:func:`casmm.control.function.controller_step_function`), ``casmm_plant_step``
+(:func:`casmm.loop.sampled.plant_step_function`) and ``casmm_loop_step``
+(:class:`casmm.loop.sampled.SampledLoop`), plus ``casmm_plant_measure``.
+
+:func:`export` generates C for these (CasADi ``CodeGenerator``), writes the
+typed API, harness and build files (the templates of :mod:`casmm.export.c_templates`),
+reference data from the Python loop and a JSON manifest into a temporary folder and renames it
+into place. :func:`write_rows` / :func:`read_rows` are the harness's text format.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from casmm.control import make_controller
+from casmm.control.function import check_controller, check_scenario
+from casmm.errors import ConfigError, ExportError
+from casmm.export.c_templates import CMAKELISTS, EXPORT_C, EXPORT_H, HARNESS_C, MAKEFILE, README_MD
+from casmm.loop.integrate import first_divergence
+from casmm.loop.sampled import SampledLoop, result_from_arrays
+from casmm.loop.signals import LOOP_OUTPUTS, offsets
+from casmm.params import PARAM_NAMES, RobotParams
+from casmm.scenario import Scenario
+
+__all__ = ["export", "ExportResult", "ExportError", "C_WARN_FLAGS", "C_OPT_FLAGS", "GENERATOR_OPTIONS",
+           "write_rows", "read_rows", "function_sha256", "loop_input_row", "REFERENCE_ROWS"]
+
+#: Warning flags every hand-written and generated file builds with (issue 5).
+C_WARN_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: Optimisation used by the export's Makefile and the benchmarks.
+C_OPT_FLAGS = ("-O2",)
+#: CasADi CodeGenerator options. ``with_mem=False``: no memory-object entry
+#: points (the Functions hold no solver or external that needs one, so
+#: CasADi emits ``_checkout`` returning 0 and an empty ``_release``);
+#: ``thread_safe=False`` is then moot. No statics are generated except
+#: ``static const`` tables (checked by the exporter and by ``nm`` in the tests).
+GENERATOR_OPTIONS = {"with_header": True, "with_mem": False, "thread_safe": False, "casadi_real": "double",
+                     "casadi_int": "long long int", "verbose": True}
+
+#: Controller/plant reference rows written into an export's data/ folder (evenly spaced samples).
+REFERENCE_ROWS = 1000
+
+_NP = len(PARAM_NAMES)
+
+# Units of the exported Functions' inputs and outputs, by name, for the manifest.
+_UNITS = {"q": "m, m, rad, rad, rad", "nu": "rad/s", "lambda_h": "N", "t": "s", "dt": "s", "e0": "m s",
+          "g": "gains (see gain_names)", "p": "RobotParams.vector()", "tau": "N m", "e0_next": "m s",
+          "lambda_c": "N", "x": "state (plant: see plant.n_x; loop: closed_loop.n_x)", "x_next": "state, as x",
+          "scales": "(ext_scale, unc_scale)", "wall": "(k_w N/m, c_w N s/m)", "gap": "m (> 0 inside the wall)",
+          "gap_rate": "m/s", "X_T": "m", "p_ctrl": "RobotParams.vector()", "p_plant": "RobotParams.vector()",
+          "y": "LOOP_OUTPUTS"}
+
+
+# --------------------------------------------------------------------------------------------- files
+
+def write_rows(path: Path, rows: np.ndarray, header: str = "") -> None:
+    """Harness text file: one row per call, ``%.17g`` (exact round trip), ``#`` header lines."""
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    with open(path, "w") as fh:
+        for line in header.splitlines():
+            fh.write(f"# {line}\n")
+        np.savetxt(fh, rows, fmt="%.17g")
+
+
+def read_rows(path: Path, n_cols: int) -> np.ndarray:
+    """Rows written by the harness (or :func:`write_rows`) as an (n, n_cols) array."""
+    lines = [ln for ln in Path(path).read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    flat = np.array(" ".join(lines).split(), dtype=float)
+    if flat.size % n_cols:
+        raise ValueError(f"{path}: {flat.size} numbers is not a whole number of rows of {n_cols}")
+    return flat.reshape(-1, n_cols)
+
+
+def _columns(f: ca.Function, outputs: bool = False) -> str:
+    n = f.n_out() if outputs else f.n_in()
+    name = f.name_out if outputs else f.name_in
+    nnz = f.nnz_out if outputs else f.nnz_in
+    return " ".join(f"{name(i)}[{nnz(i)}]" for i in range(n))
+
+
+def loop_input_row(loop: SampledLoop, n_steps: int, t0: float, x0, inp: dict) -> np.ndarray:
+    """The single row of ``harness loop``: ``n_steps t0 dt x0 g p_ctrl p_plant scales wall``."""
+    return np.r_[n_steps, t0, inp["dt"], x0, inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"], inp["wall"]]
+
+
+def function_sha256(f: ca.Function) -> str:
+    """sha256 of ``f.serialize()``: the expression, independent of the Python object."""
+    return hashlib.sha256(f.serialize().encode()).hexdigest()
+
+
+def _sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _c_list(values) -> str:
+    vals = [float(v) for v in np.ravel(values)]
+    return ", ".join(repr(v) if math.isfinite(v) else "0.0" for v in vals) if vals else "0.0"
+
+
+# --------------------------------------------------------------------------------------------- export
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export` wrote: the folder, its manifest, and the build log if it built."""
+
+    path: Path
+    manifest: dict
+    built: bool = False
+    build_log: str = ""
+
+
+def _generate(functions: list[ca.Function], folder: Path) -> None:
+    cg = ca.CodeGenerator("casmm_gen.c", dict(GENERATOR_OPTIONS))
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(folder) + os.sep)
+    src = (folder / "casmm_gen.c").read_text()
+    # no writable statics: every `static` at file scope must be const data or a function
+    for line in src.splitlines():
+        s = line.strip()
+        if s.startswith("static ") and not s.startswith("static const ") and "(" not in s.split("=")[0]:
+            raise ExportError(f"generated code has a mutable static ({s[:60]}...); refusing to export")
+    if "malloc" in src or "calloc" in src:
+        raise ExportError("generated code allocates memory; refusing to export")
+
+
+def _y_offsets() -> str:
+    lines = [f"#define CASMM_Y_{name.upper():<14s} {off:3d}  /* size {size} */"
+             for name, (off, size) in offsets(LOOP_OUTPUTS).items()]
+    return "\n".join(lines) + "\n"
+
+
+def _state_descriptions(loop: SampledLoop) -> tuple[str, str]:
+    plant_state = {"task": "q[5], phi_L, phi_R, u'[3]", "joint": "q[5], phi_L, phi_R, nu[4]"}[loop.plant_name]
+    meas = "none (force loop solved exactly)" if loop.delay == 0 else \
+        f"filter output m, lambda_h(k-1..k-{loop.delay})"
+    return plant_state, meas
+
+
+def _reference_data(loop: SampledLoop, folder: Path, n_steps: int, inp: dict) -> dict:
+    """Run the Python loop (VM) and write harness inputs/expected outputs along it into ``folder/data``."""
+    data = folder / "data"
+    data.mkdir()
+    x0 = loop.initial_state()
+    Xn, Y = loop.simulate(x0, n_steps, inp, 0.0, "vm")
+    diverged_at = first_divergence(Xn, Y)
+    if diverged_at is not None:
+        # the loop is unstable with these gains/options (a finding, not an export error): keep the
+        # reference up to the last good sample so the C can still be checked against it
+        n_steps = max(diverged_at, 1)
+        Xn, Y = Xn[:n_steps], Y[:n_steps]
+    Y_full = Y
+    write_rows(data / "loop.in", loop_input_row(loop, n_steps, 0.0, x0, inp),
+               f"casmm-harness loop input: n_steps t0 dt x0[{loop.n_x}] g[{loop.controller.n_g}] p_ctrl[{_NP}] "
+               f"p_plant[{_NP}] scales[2] wall[2]")
+    write_rows(data / "loop.expected", np.hstack([Xn, Y]),
+               f"casmm-harness loop expected (Python VM): x_next[{loop.n_x}] y[{loop.n_y}]")
+    # controller and plant inputs along the run, at most REFERENCE_ROWS evenly spaced samples
+    # (with every sample of the first contact onset), so the folder stays small
+    off = loop.output_offsets()
+    X = np.vstack([x0, Xn[:-1]])
+    even = np.linspace(0, n_steps - 1, min(n_steps, REFERENCE_ROWS)).round().astype(int)
+    switches = np.flatnonzero(np.diff(Y[:, off["contact"][0]]) != 0)
+    onset = switches[0] + np.arange(-2, 4) if switches.size else np.array([], dtype=int)
+    rows = np.unique(np.r_[even, onset[(onset >= 0) & (onset < n_steps)]])
+    X, Y = X[rows], Y[rows]
+    col = lambda name: Y[:, off[name][0]:off[name][0] + off[name][1]]  # noqa: E731
+    N = len(rows)
+    ctrl_in = np.hstack([col("q"), col("nu"), col("lambda_meas"), col("t"), np.full((N, 1), inp["dt"]),
+                         X[:, loop.n_xp:loop.n_xp + loop.n_xc], np.tile(inp["g"], (N, 1)),
+                         np.tile(inp["p_ctrl"], (N, 1))])
+    ctrl_out = _map_eval(loop.ctrl, ctrl_in)
+    write_rows(data / "ctrl_step.in", ctrl_in, f"casmm-harness ctrl_step input: {_columns(loop.ctrl)}")
+    write_rows(data / "ctrl_step.expected", ctrl_out,
+               f"casmm-harness ctrl_step expected (Python VM): {_columns(loop.ctrl, True)}")
+    plant_in = np.hstack([X[:, 0:loop.n_xp], col("tau"), col("t"), np.full((N, 1), inp["dt"]),
+                          np.tile(inp["p_plant"], (N, 1)), np.tile(inp["scales"], (N, 1)),
+                          np.tile(inp["wall"], (N, 1))])
+    plant_out = _map_eval(loop.plant_step, plant_in)
+    write_rows(data / "plant_step.in", plant_in, f"casmm-harness plant_step input: {_columns(loop.plant_step)}")
+    write_rows(data / "plant_step.expected", plant_out,
+               f"casmm-harness plant_step expected (Python VM): {_columns(loop.plant_step, True)}")
+    if diverged_at is not None:
+        return {"diverged_at_s": diverged_at * loop.dt, "steps_written": n_steps}
+    m = result_from_arrays(Xn, Y_full, loop.dt).metrics()
+    return {k: m[k] for k in ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2",
+                              "tec", "max_force_err")}
+
+
+def _map_eval(f: ca.Function, rows: np.ndarray) -> np.ndarray:
+    """Evaluate ``f`` (VM) on every row of concatenated inputs; rows of concatenated outputs."""
+    sizes = [f.nnz_in(i) for i in range(f.n_in())]
+    cuts = np.cumsum([0] + sizes)
+    if rows.shape[1] != cuts[-1]:
+        raise ValueError(f"{f.name()}: rows have {rows.shape[1]} columns, expected {cuts[-1]}")
+    fm = f.map(rows.shape[0])
+    outs = fm(*[rows[:, cuts[i]:cuts[i + 1]].T for i in range(len(sizes))])
+    outs = outs if isinstance(outs, (list, tuple)) else [outs]
+    return np.hstack([np.asarray(o).T for o in outs])
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Move the finished ``tmp`` folder to ``out``; an earlier export there is replaced, anything else refused."""
+    if out.exists():
+        if not out.is_dir():
+            raise ExportError(f"--out {out}: exists and is not a folder")
+        contents = [p for p in out.iterdir() if p.name != ".casmm-write-test"]
+        if contents and not (out / "casmm_export.json").is_file():
+            raise ExportError(f"--out {out}: folder is not empty and not a casmm export; refusing to replace it")
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        try:
+            os.replace(tmp, out)
+        except OSError:
+            os.replace(old, out)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def _build(folder: Path, compiler: str | None) -> str:
+    make = shutil.which("make")
+    if make is None:
+        raise ExportError("build: `make` not found on PATH")
+    cmd = [make, "-s", "-C", str(folder)]
+    if compiler:
+        cmd.append(f"CC={compiler}")
+    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    log = (proc.stdout + proc.stderr).strip()
+    if proc.returncode != 0 or log:
+        first = log.splitlines()[0] if log else f"exit status {proc.returncode}"
+        raise ExportError(f"build failed or warned ({' '.join(cmd)}): {first}")
+    return log
+
+
+def export(out, *, controller="robust", gains=None, plant: str = "task", steps: int | None = None,
+           scenario: Scenario | None = None, params: RobotParams | None = None, dt: float | None = None,
+           substeps: int = 1, delay: int = 0, filter_tau: float | None = None, contact: str = "rigid",
+           wall=(0.0, 0.0), build: bool = False, compiler: str | None = None,
+           reference: bool = True) -> ExportResult:
+    """Write a self-contained C export into the folder ``out`` (see docs/export.md).
+
+    Everything is written into a temporary sibling folder and renamed into
+    place at the end, so a failure (bad option, generator error, failed
+    ``build``) leaves no folder behind; an earlier export at ``out`` is replaced.
+
+    Parameters
+    ----------
+    out : str or Path
+        Destination folder (created; its parent must be writable).
+    controller : {"robust", "model-based"} or Controller
+    gains : gains record, optional
+        Default: the controller's defaults (Table 5 for robust).
+    plant : {"task", "joint"}
+    steps : int, optional
+        Samples of the reference closed loop written to ``data/`` (default the
+        scenario's, 12,000 at 1 kHz). The C closed loop takes N at run time.
+    scenario : Scenario, optional
+        Default :meth:`Scenario.paper` (1).
+    dt, substeps, delay, filter_tau, contact
+        As :class:`~casmm.loop.sampled.SampledLoop` (``dt``: the sample period of the reference
+        loop and of ``CASMM_DT``; the C functions take ``dt`` at run time). ``contact`` is written
+        as given into ``CASMM_CONTACT`` and the manifest: ``"rigid"`` (the default, the export's
+        word for ``"scheduled"``), ``"scheduled"`` or ``"compliant"``.
+    wall : (k_w, c_w)
+        Default compliant-wall values recorded in the header (compliant contact).
+    build : bool
+        Run ``make`` in the temporary folder first (fails on any warning).
+    compiler : str, optional
+        ``CC`` for ``build``.
+    reference : bool
+        Run the Python reference closed loop and write ``data/`` (needed by ``make check``).
+
+    Raises
+    ------
+    ExportError
+        Unknown option, wrong-shaped gains, unwritable or foreign folder, failed build.
+    """
+    from casmm import __version__
+
+    if isinstance(controller, str):
+        try:
+            ctrl = make_controller(controller, gains)
+        except ValueError as exc:
+            raise ExportError(str(exc)) from None
+    else:
+        check_controller(controller, ExportError)
+        ctrl = controller if gains is None else type(controller)(gains)
+    scenario = scenario or Scenario.paper(1)
+    check_scenario(scenario, ExportError)
+    try:
+        loop = SampledLoop(ctrl, scenario, plant=plant, dt=dt, substeps=substeps, delay=delay,
+                           filter_tau=filter_tau, contact=contact, params=params)
+    except ConfigError as exc:  # a bad loop setting is a bad export option
+        raise ExportError(str(exc)) from None
+    n_steps = loop.n_steps if steps is None else steps
+    if not (isinstance(n_steps, (int, np.integer)) and not isinstance(n_steps, bool) and 1 <= n_steps <= 10_000_000):
+        raise ExportError(f"steps: expected an integer in [1, 10000000], got {n_steps!r}")
+    wall = np.asarray(wall, dtype=float).reshape(-1)
+    if wall.size != 2 or not np.isfinite(wall).all() or (wall < 0).any():
+        raise ExportError(f"wall: expected (k_w, c_w) >= 0, got {wall.tolist()}")
+    out = Path(out)
+    parent = out.parent if str(out.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    except OSError as exc:
+        raise ExportError(f"--out {out}: folder is not writable ({exc.strerror or exc})") from None
+    try:
+        functions = [loop.ctrl, loop.plant_step, loop.measure, loop.step]
+        _generate(functions, tmp)
+        inp = loop.inputs(wall=wall)
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        plant_state, meas_state = _state_descriptions(loop)
+        common = {"casmm_version": __version__, "generated_utc": stamp, "controller": ctrl.name, "plant": plant,
+                  "contact": contact}
+        x0 = loop.initial_state()
+        (tmp / "casmm_export.h").write_text(EXPORT_H.substitute(
+            common, nxc=ctrl.n_xc, ng=ctrl.n_g, np=_NP, nxp=loop.n_xp, nx=loop.n_x, ny=loop.n_y,
+            gain_names=", ".join(ctrl.gain_names), plant_state=plant_state, meas_state=meas_state,
+            y_offsets=_y_offsets(), dt=repr(loop.dt), n_steps=int(n_steps), scenario=scenario.name,
+            substeps=loop.substeps, delay=loop.delay, filter_tau=repr(float(filter_tau or 0.0))))
+        (tmp / "casmm_export.c").write_text(EXPORT_C.substitute(
+            common, gains=_c_list(inp["g"]), params=_c_list(inp["p_plant"]), scales=_c_list(inp["scales"]),
+            wall=_c_list(inp["wall"]), x0=_c_list(x0)))
+        (tmp / "harness.c").write_text(HARNESS_C.substitute(common))
+        rtol = {"ctrl_rtol": "1e-12", "loop_rtol": "1e-9"}
+        flags = {"warn": " ".join(C_WARN_FLAGS), "opt": " ".join(C_OPT_FLAGS)}
+        (tmp / "Makefile").write_text(MAKEFILE.substitute(common, **flags, **rtol))
+        (tmp / "CMakeLists.txt").write_text(CMAKELISTS.substitute(common, **flags))
+        (tmp / "README.md").write_text(README_MD.substitute(common, **flags))
+        ref_metrics = _reference_data(loop, tmp, int(n_steps), inp) if reference else None
+        manifest = _manifest(loop, ctrl, scenario, functions, inp, x0, int(n_steps), stamp, ref_metrics, tmp,
+                             contact)
+        (tmp / "casmm_export.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+        log = _build(tmp, compiler) if build else ""
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp made it private
+        _publish(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return ExportResult(path=out, manifest=manifest, built=build, build_log=log)
+
+
+def _manifest(loop, ctrl, scenario, functions, inp, x0, n_steps, stamp, ref_metrics, folder, contact) -> dict:
+    from casmm import __version__
+
+    fns = {}
+    for f in functions:
+        sz = f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()
+        fns[f.name()] = {
+            "inputs": [{"name": f.name_in(i), "size": f.nnz_in(i), "unit": _UNITS.get(f.name_in(i), "")}
+                       for i in range(f.n_in())],
+            "outputs": [{"name": f.name_out(i), "size": f.nnz_out(i), "unit": _UNITS.get(f.name_out(i), "")}
+                        for i in range(f.n_out())],
+            "sha256_serialized": function_sha256(f),
+            "work": dict(zip(("sz_arg", "sz_res", "sz_iw", "sz_w"), map(int, sz)))}
+    files = {p.relative_to(folder).as_posix(): _sha256_file(p) for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        "format": "casmm-export-1",
+        "generated_utc": stamp,
+        "casmm_version": __version__,
+        "casadi_version": ca.__version__,
+        "python": sys.version.split()[0],
+        "platform": f"{sys.platform}-{platform.machine()}",
+        "controller": {"name": ctrl.name, "class": type(ctrl).__name__, "gains": ctrl.gains.to_dict(),
+                       "gain_names": list(ctrl.gain_names), "gain_vector": inp["g"].tolist(), "n_xc": ctrl.n_xc,
+                       "state_rule": "forward Euler at the sample rate: e0(k+1) = e0(k) + dt * xc_dot(k) "
+                                     "(robust: xc_dot = u_d(t_k) - u(q_k), eq. (15))"},
+        "plant": {"fidelity": loop.plant_name, "n_x": loop.plant.n_x, "substeps": loop.substeps,
+                  "integrator": "RK4 with the torque held (ZOH)", "contact": contact,
+                  "baumgarte": loop.baumgarte},
+        "force_measurement": {"delay_samples": loop.delay, "filter_tau": loop.filter_tau},
+        "closed_loop": {"n_x": loop.n_x, "n_y": loop.n_y, "outputs": [list(o) for o in LOOP_OUTPUTS],
+                        "dt": loop.dt, "reference_steps": n_steps, "x0": x0.tolist(),
+                        "reference_metrics_python": ref_metrics},
+        "scenario": scenario.to_dict(),
+        "params": {"names": list(PARAM_NAMES), "vector": inp["p_plant"].tolist(), "record": loop.params.to_dict()},
+        "defaults": {"scales": inp["scales"].tolist(), "wall": inp["wall"].tolist()},
+        "functions": fns,
+        "generator": {"tool": "casadi.CodeGenerator", "options": dict(GENERATOR_OPTIONS), "file": "casmm_gen.c",
+                      "functions_added": [f.name() for f in functions]},
+        "build": {"warn_flags": list(C_WARN_FLAGS), "opt_flags": list(C_OPT_FLAGS),
+                  "suppressed_in_generated_file_only": ["-Wunused-parameter"],
+                  "library": "build/libcasmm_export.a", "harness": "build/harness"},
+        "files_sha256": files,
+    }

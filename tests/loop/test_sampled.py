@@ -1,0 +1,91 @@
+"""The sampled-data loop in Python: options, sensor models, divergence, result layout.
+
+(The same loop against its generated C: tests/export/test_codegen.py.)
+"""
+
+import numpy as np
+import pytest
+
+from casmm.control import ModelBasedController, RobustController
+from casmm.control.gains import Gains
+from casmm.errors import ConfigError, DivergenceError
+from casmm.loop import ClosedLoop, SampledLoop, plant_step_function, result_from_arrays
+from casmm.loop.signals import LOOP_OUTPUTS, width
+from casmm.scenario import Scenario
+
+
+def test_bad_loop_options_name_the_option():
+    sc = Scenario.paper(1)
+    cases = [(dict(filter_tau=0.01), "filter_tau: a sensor filter needs delay >= 1"),
+             (dict(delay=-1), "delay: expected an integer"),
+             (dict(dt=7e-4), "dt: T3 = 12"),
+             (dict(contact="soft"), "contact: expected one of"),
+             (dict(contact="unilateral"), "contact: expected one of"),
+             (dict(plant="rigid"), "plant: expected one of"),
+             (dict(substeps=0), "substeps: expected an integer")]
+    for kw, match in cases:
+        with pytest.raises(ConfigError, match=match):
+            SampledLoop(ModelBasedController(), sc, **kw)
+    with pytest.raises(ConfigError, match="contact: expected one of"):
+        plant_step_function("task", sc, contact="soft")
+    with pytest.raises(ConfigError, match="backend: expected one of"):
+        SampledLoop(ModelBasedController(), sc).horizon_function(10, "jit")
+
+
+def test_rigid_is_the_old_word_for_scheduled():
+    sc = Scenario.paper(1)
+    a, b = SampledLoop(RobustController(), sc, contact="rigid"), SampledLoop(RobustController(), sc)
+    assert a.contact == b.contact == "scheduled"
+    assert a.step.serialize() == b.step.serialize()
+
+
+def test_inputs_are_packed_as_in_the_continuous_loop():
+    sc = Scenario.paper(2)
+    lp, cl = SampledLoop(RobustController(), sc), ClosedLoop(RobustController(), sc)
+    a, b = lp.inputs(gains=Gains(K_lambda=2.0)), cl.inputs(gains=Gains(K_lambda=2.0))
+    for k in ("g", "p_ctrl", "p_plant", "scales"):
+        assert np.array_equal(a[k], b[k]), k
+    assert list(a) == ["dt", "g", "p_ctrl", "p_plant", "scales", "wall"]
+    assert np.array_equal(a["scales"], [sc.disturbance.ext_scale, sc.disturbance.unc_scale])
+    with pytest.raises(ConfigError, match="scales"):
+        lp.inputs(scales=(1.0, 2.0, 3.0))
+
+
+def test_delayed_and_filtered_force_measurement_follow_their_rules():
+    """delay d: the controller sees lambda_h(k-d); filter: m(k) = (1-beta) m(k-1) + beta lambda_h(k-1)."""
+    sc = Scenario.paper(1)
+    for delay, tau_f in ((1, None), (2, None), (1, 0.02)):
+        lp = SampledLoop(RobustController(), sc, delay=delay, filter_tau=tau_f)
+        gains = Gains(K_lambda=0.5)  # within the one-sample limit K_lambda < 1
+        res = lp.run(n_steps=60, t0=2.99, gains=gains)  # across the contact onset at 3 s
+        lam_h, lam_m = res.lambda_h, res.lambda_meas
+        assert np.abs(lam_h[20:]).max() > 0.1  # in contact, a real force
+        if tau_f is None:
+            assert np.array_equal(lam_m[delay:], lam_h[:-delay])
+        else:
+            beta = 1 - np.exp(-lp.dt / tau_f)
+            # one multiply-add per sample in double: a few ulp of |m| ~ 1 N
+            np.testing.assert_allclose(lam_m[1:], (1 - beta) * lam_m[:-1] + beta * lam_h[:-1], rtol=1e-14,
+                                       atol=1e-15)
+
+
+def test_divergence_is_an_error_or_recorded():
+    """The paper's K_lambda = 12250 with a one-sample force delay blows up right after the onset."""
+    lp = SampledLoop(RobustController(), Scenario.paper(1), delay=1)
+    with pytest.raises(DivergenceError, match="sampled loop diverged at t = 3.0"), np.errstate(all="ignore"):
+        lp.run(n_steps=40, t0=2.99)
+    with np.errstate(all="ignore"):
+        res = lp.run(n_steps=40, t0=2.99, check=False)
+    k = res.provenance["diverged_at"]
+    assert k is not None and 10 <= k < 40
+    assert np.isfinite(res.x[:k]).all()
+
+
+def test_result_from_arrays_layout():
+    n = 5
+    Y = np.arange(n * width(LOOP_OUTPUTS), dtype=float).reshape(n, -1)
+    res = result_from_arrays(np.zeros((n, 3)), Y, 1e-3)
+    assert np.array_equal(res.tau, Y[:, 1:5]) and res.t.shape == (n,)
+    # the onset gap is the previous sample's end-of-step gap (before the projection)
+    assert np.isnan(res.gap_before[0]) and np.array_equal(res.gap_before[1:], res.gap_end[:-1])
+    assert np.array_equal(res.vn_before[1:], res.vn_end[:-1])
