@@ -8,48 +8,44 @@ difference), ``results/engine_validation.json`` (the rows), ``results/engine_fig
 ``engine_fig11_torques.png`` and ``results/benchmarks_engine.md`` (real-time factors).
 
 Every row runs the paper's condition 1 (12 s) with one controller Function
-(:func:`casmm.engine.loop.controller_function`, the same law ClosedLoop integrates). Runs are
-cached in ``build/engine-validation-cache`` by a hash of the row's settings and of the source
-of the modules that produce it, so an interrupted study resumes: finished rows are loaded,
-the table is rewritten after every row. ``--fresh`` ignores the cache.
+(:func:`casmm.control.function.controller_function`, the same law ClosedLoop integrates); the
+numbers of each run are :func:`casmm.engine.validation.validation_metrics`. Runs are cached in
+``build/engine-validation-cache`` (:class:`casmm.store.ArrayCache`) by a digest of the row's
+settings and of the source of the modules that produce it, so an interrupted study resumes:
+finished rows are loaded, the table is rewritten after every row. ``--fresh`` ignores the cache.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
+import io
 import json
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import matplotlib  # noqa: E402
-
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from casmm.control import make_controller  # noqa: E402
-from casmm.engine.loop import EngineDiverged, EngineLoop, EngineOptions, EngineResult  # noqa: E402
-from casmm.metrics import compute_metrics  # noqa: E402
-from casmm.params import RobotParams  # noqa: E402
-from casmm.control.gains import Gains
-from casmm.scenario import Scenario  # noqa: E402
-from casmm.simulate import ClosedLoop, SimOptions, SimResult  # noqa: E402
+from casmm.control import make_controller
+from casmm.control.gains import Gains, load_gains
+from casmm.engine.loop import EngineLoop, EngineOptions, EngineResult
+from casmm.engine.validation import platform_velocity, torque_residuals, validation_metrics
+from casmm.errors import EngineDiverged
+from casmm.loop import ClosedLoop, SimOptions, SimResult
+from casmm.scenario import Scenario
+from casmm.store import ArrayCache, atomic_write_bytes, atomic_write_text, digest, source_digest
 
+ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / "build" / "engine-validation-cache"
 CONDITION = 1
 #: the force gain a one-step-delayed force sample tolerates (docs/engine.md): pole -d K_lambda
 K_LAMBDA_SAMPLED = 0.5
-SOURCES = ("casmm/engine/loop.py", "casmm/engine/scene.py", "casmm/engine/checks.py", "casmm/control/robust.py",
-           "casmm/control/base.py", "casmm/simulate.py", "casmm/plant.py", "casmm/scenario/trajectories.py",
-           "casmm/scenario/disturbances.py", "casmm/model/robot.py")
+#: What produces a row's arrays (the cache key's source digest).
+SOURCES = ("casmm/engine", "casmm/control", "casmm/loop", "casmm/scenario", "casmm/model", "casmm/params.py")
 
 
 @dataclass(frozen=True)
@@ -102,8 +98,6 @@ def _gains(which: str, tuned_path: Path) -> Gains:
         return Gains.paper()
     if which == "sampled":
         return replace(Gains.paper(), K_lambda=(K_LAMBDA_SAMPLED,))
-    from casmm.control import load_gains
-
     return load_gains(tuned_path, "robust")
 
 
@@ -116,29 +110,24 @@ def _options(row: Row) -> EngineOptions:
     return opts
 
 
-def _hash(row: Row, gains: Gains) -> str:
-    h = hashlib.sha256(json.dumps({"row": row.__dict__, "gains": gains.to_dict(), "condition": CONDITION},
-                                  sort_keys=True, default=str).encode())
-    for src in SOURCES:
-        h.update((ROOT / src).read_bytes())
-    return h.hexdigest()[:16]
+def _key(row: Row, gains: Gains, sources: str) -> str:
+    return f"{row.key}-" + digest({"row": row.__dict__, "gains": gains.to_dict(), "condition": CONDITION}, sources,
+                                  length=16)
 
 
 # ----------------------------------------------------------------------------- running / caching
-def _save(path: Path, res, failure):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+def _save(cache: ArrayCache, key: str, res, failure) -> None:
     meta = {"dt": res.dt, "wall_s": res.wall_s, "failure": failure, "provenance": res.provenance,
             "kind": "engine" if isinstance(res, EngineResult) else "casadi",
             "stride": getattr(res, "stride", 1)}
-    np.savez(tmp, meta=json.dumps(meta, default=str), **{f"d_{k}": v for k, v in res.data.items()})
-    tmp.replace(path)
+    cache.put(key, dict(res.data), meta)
 
 
-def _load(path: Path):
-    z = np.load(path, allow_pickle=False)
-    meta = json.loads(str(z["meta"]))
-    data = {k[2:]: z[k] for k in z.files if k.startswith("d_")}
+def _load(cache: ArrayCache, key: str):
+    hit = cache.get(key)
+    if hit is None:
+        return None
+    data, meta = hit
     if meta["kind"] == "engine":
         res = EngineResult(data=data, dt=meta["dt"], stride=meta["stride"], provenance=meta["provenance"],
                            wall_s=meta["wall_s"], failure=meta["failure"])
@@ -164,43 +153,15 @@ def _run(row: Row, gains: Gains, backend: str):
         return exc.result, str(exc)
 
 
-def _metrics(res, failure) -> dict:
-    if isinstance(res, EngineResult):
-        m = res.metrics()
-    else:
-        m = compute_metrics(res)
-        m.update(max_slip=float(np.abs(res.nonholonomic).max()),
-                 max_penetration=float(max(0.0, -np.min(res.Theta))), contact_lost_s=0.0,
-                 real_time_factor=float(len(res.t) * res.dt / res.wall_s))
-    m["completed_s"] = float(len(res.t) * res.dt)
-    m["failure"] = failure
-    if isinstance(res, EngineResult):
-        touch = np.flatnonzero(res.engine_contact > 0.5)
-        m["first_contact_s"] = float(res.t[touch[0]]) if touch.size else float("nan")
-        a = res.platform_accelerations()
-        free = (a["t"] >= 1.0) & (a["t"] < 2.9)
-        m.update(max_accel=float(np.abs(a["linear"]).max()), max_alpha=float(np.abs(a["angular"]).max()),
-                 max_accel_free=float(np.abs(a["linear"][free]).max()),
-                 max_alpha_free=float(np.abs(a["angular"][free]).max()),
-                 max_accel_cmd=float(np.nanmax(np.abs(a["linear_cmd"]))) if np.isfinite(a["linear_cmd"]).any()
-                 else float("nan"),
-                 max_alpha_cmd=float(np.nanmax(np.abs(a["angular_cmd"]))) if np.isfinite(a["angular_cmd"]).any()
-                 else float("nan"),
-                 max_arm_velocity=float(np.abs(res.nu[:, 2:]).max()))
-    early = res.t < 7.0
-    err = res.X_d[early] - res.X_T[early]
-    m["rmse_p_0_7"] = np.sqrt(np.mean(err ** 2, axis=0))[[2, 0, 1]].tolist()
-    return m
-
-
-# ----------------------------------------------------------------------------- figures
-def _platform_velocity(res):
-    """(v, omega): measured in the engine; from the wheel rates (rolling) in the CasADi runs."""
-    if isinstance(res, EngineResult):
-        return res.v, res.omega
-    P = RobotParams.paper()
-    nu = res.nu
-    return P.r_w * (nu[:, 0] + nu[:, 1]) / 2, P.r_w * (nu[:, 1] - nu[:, 0]) / (2 * P.l)
+def _finish(fig, title: str, path: Path, dpi: int = 110) -> None:
+    """Title and layout, then the figure written through a temporary file (a killed study leaves
+    no half image)."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format=path.suffix.lstrip("."))
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _style(i):
@@ -218,16 +179,13 @@ def fig8(runs, out):
     for a in ax[1]:
         a.set_xlabel("t (s)")
     ax[0, 0].legend(fontsize=7)
-    fig.suptitle("Joint velocities, CasADi vs MuJoCo (cf. paper Fig. 8)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _finish(fig, "Joint velocities, CasADi vs MuJoCo (cf. paper Fig. 8)", out)
 
 
 def fig9(runs, out):
     fig, ax = plt.subplots(2, 2, figsize=(11, 6.5))
     for i, (label, res) in enumerate(runs):
-        v, w = _platform_velocity(res)
+        v, w = platform_velocity(res)
         ax[0, 0].plot(res.t, v, label=label, **_style(i))
         ax[0, 1].plot(res.t, w, label=label, **_style(i))
         ax[1, 0].plot(res.t, res.q[:, 2], label=label, **_style(i))
@@ -243,10 +201,7 @@ def fig9(runs, out):
     ax[1, 1].set_xlabel("x (m)")
     ax[1, 1].set_aspect("equal", adjustable="datalim")
     ax[0, 0].legend(fontsize=6)
-    fig.suptitle("Platform: velocities, heading and COG path (cf. paper Fig. 9)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _finish(fig, "Platform: velocities, heading and COG path (cf. paper Fig. 9)", out)
 
 
 def fig10(runs, out):
@@ -259,10 +214,7 @@ def fig10(runs, out):
         a.grid(alpha=0.3)
     ax[-1].set_xlabel("t (s)")
     ax[0].legend(fontsize=7)
-    fig.suptitle("End-effector position vs desired (cf. paper Fig. 10)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _finish(fig, "End-effector position vs desired (cf. paper Fig. 10)", out)
 
 
 def fig_force(runs, out):
@@ -280,10 +232,7 @@ def fig_force(runs, out):
         a.set_xlim(2.5, 9.5)
     ax[1].set_xlabel("t (s)")
     ax[0].legend(fontsize=7)
-    fig.suptitle("Contact force vs desired (engine: tip/wall contact force)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _finish(fig, "Contact force vs desired (engine: tip/wall contact force)", out)
 
 
 def fig11(engine_runs, surface, out):
@@ -305,21 +254,8 @@ def fig11(engine_runs, surface, out):
         ax[0, c].set_title(label, fontsize=9)
         ax[-1, c].set_xlabel("t (s)")
         ax[0, c].legend(fontsize=6)
-    fig.suptitle("Measured torques vs the torques casmm's model computes from the engine's motion (cf. Fig. 11)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-
-
-def torque_residuals(res, surface) -> dict:
-    """RMS of (applied - model) torque per joint, free motion after 0.5 s and in contact."""
-    tm = res.model_torques(surface)
-    r = (res.tau - tm)[:-1]
-    t, c = res.t[:-1], res.contact[:-1] > 0.5
-    free = (~c) & (t > 0.5)
-    return {"free": np.sqrt(np.mean(r[free] ** 2, axis=0)).tolist() if free.any() else [np.nan] * 4,
-            "contact": np.sqrt(np.mean(r[c] ** 2, axis=0)).tolist() if c.any() else [np.nan] * 4,
-            "applied_free": np.sqrt(np.mean(res.tau[:-1][free] ** 2, axis=0)).tolist() if free.any() else [np.nan] * 4}
+    _finish(fig, "Measured torques vs the torques casmm's model computes from the engine's motion (cf. Fig. 11)",
+            out, 100)
 
 
 # ----------------------------------------------------------------------------- report
@@ -383,7 +319,7 @@ def write_report(out: Path, rows, metrics, extra) -> None:
 Generated by `python studies/engine_validation.py --out results` (docs/engine.md, "Closed loops").
 Scenario: the paper's condition 1 (Table 3 trajectory, 0.5×
 the Section 4 disturbance, 12 s), Table 5 initial state, MuJoCo {extra.get('mujoco', '?')}. Every row uses
-the same controller code: `casmm.engine.loop.controller_function` wraps `RobustController.law` in one
+the same controller code: `casmm.control.function.controller_function` wraps `RobustController.law` in one
 CasADi Function; ClosedLoop integrates the same law (equality tested in tests/engine/test_loop.py).
 
 Engine settings (docs/engine.md, "Closed loops"): rolling scene with the compensated mass model, wheels
@@ -515,7 +451,7 @@ column: it differs from the applied torque most at the contact transitions).
 Figures: `engine_fig8_joint_velocities.png`, `engine_fig9_platform.png`, `engine_fig10_tip.png`,
 `engine_force.png`, `engine_fig11_torques.png`.
 """
-    (out / "engine_validation.md").write_text(text)
+    atomic_write_text(out / "engine_validation.md", text)
 
 
 def write_benchmark(out: Path, bench: dict) -> None:
@@ -541,7 +477,7 @@ contact the `algebraic` force loop adds ~4 `mj_forward` evaluations per step. Th
 one `mapaccum` Function over the 12,000 steps (RK4 with the controller in every stage), so its
 cost is the arithmetic alone.
 """
-    (out / "benchmarks_engine.md").write_text(text)
+    atomic_write_text(out / "benchmarks_engine.md", text)
 
 
 def _bench(tuned_unused=None) -> dict:
@@ -601,24 +537,26 @@ def main(argv=None) -> int:
     metrics, runs = {}, {}
     t_start = time.perf_counter()
     extra = {"mujoco": mujoco.__version__}
+    cache = ArrayCache(CACHE)
+    sources = source_digest(ROOT, SOURCES)
     for row in rows:
         gains = _gains(row.gains, tuned_path)
-        path = CACHE / f"{row.key}-{_hash(row, gains)}.npz"
+        key = _key(row, gains, sources)
         t0 = time.perf_counter()
-        if path.exists() and not args.fresh:
-            res, failure = _load(path)
-            how = "cached"
+        hit = None if args.fresh else _load(cache, key)
+        if hit is not None:
+            (res, failure), how = hit, "cached"
         else:
             res, failure = _run(row, gains, backend)
-            _save(path, res, failure)
+            _save(cache, key, res, failure)
             how = "ran"
         runs[row.key] = res
-        metrics[row.key] = _metrics(res, failure)
+        metrics[row.key] = validation_metrics(res, failure)
         m = metrics[row.key]
         print(f"  {row.gains:8s} {row.key:18s} {how:6s} {time.perf_counter() - t0:6.1f} s  "
               f"rmse_x={m['rmse_x']:.4f} rmse_f={m['rmse_f']:.4g} ran {m['completed_s']:.3f} s"
               + (f"  [{failure}]" if failure else ""), flush=True)
-        (out / "engine_validation.json").write_text(json.dumps(
+        atomic_write_text(out / "engine_validation.json", json.dumps(
             {"condition": CONDITION, "rows": {r.key: {"label": r.label, "gains": GAIN_SETS_TEXT[r.gains],
                                                       **metrics[r.key]} for r in rows if r.key in metrics}},
             indent=2, default=float))

@@ -22,22 +22,25 @@ Conventions (verified in tests/engine/test_scene.py)
 
 from __future__ import annotations
 
+import math
 import weakref
 
 import numpy as np
 
 from casmm.engine.scene import NAMES
+from casmm.errors import ConfigError
 from casmm.params import RobotParams
 
 __all__ = ["WHEEL_SIGN", "state_from_engine", "set_state", "velocity_map", "nonholonomic_slip",
            "joint_space_inertia", "joint_space_bias", "mass_model_difference", "platform_tilt", "wall_contact",
-           "tip_sensor_force", "casmm_S_v"]
+           "tip_sensor_force", "casmm_S_v", "Probe", "require_mujoco"]
 
 #: Sign between a wheel hinge velocity and casmm's wheel rate (axis +y: forward = +).
 WHEEL_SIGN = 1.0
 
 
-def _mujoco():
+def require_mujoco():
+    """The ``mujoco`` module, or an ImportError that says how to install it (an optional dependency)."""
     try:
         import mujoco
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
@@ -51,14 +54,14 @@ class _Addr:
     _cache: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
     def __init__(self, model):
-        mj = _mujoco()
+        mj = require_mujoco()
         try:
             root = model.joint(NAMES.root).id
         except KeyError:
-            raise ValueError(f"no joint {NAMES.root!r}: not a casmm rolling scene "
+            raise ConfigError(f"no joint {NAMES.root!r}: not a casmm rolling scene "
                              "(build it with casmm.engine.rolling_scene_mjcf)") from None
         if model.jnt_type[root] != mj.mjtJoint.mjJNT_FREE:
-            raise ValueError(f"joint {NAMES.root!r} is not a free joint: not a casmm rolling scene")
+            raise ConfigError(f"joint {NAMES.root!r} is not a free joint: not a casmm rolling scene")
         self.root_q = int(model.jnt_qposadr[root])
         self.root_v = int(model.jnt_dofadr[root])
         joints = NAMES.wheel_joints + NAMES.arm_joints
@@ -159,7 +162,7 @@ def set_state(model, data, params: RobotParams, q, nu=None, phi=None, z=None) ->
     (default 0) is mapped by :func:`velocity_map`; ``phi`` sets the wheel angles (default 0).
     Calls ``mj_forward``.
     """
-    mj = _mujoco()
+    mj = require_mujoco()
     q = np.asarray(q, dtype=float).reshape(5)
     nu = np.zeros(4) if nu is None else np.asarray(nu, dtype=float).reshape(4)
     phi = np.zeros(2) if phi is None else np.asarray(phi, dtype=float).reshape(2)
@@ -203,7 +206,7 @@ def nonholonomic_slip(model, data, params: RobotParams) -> dict:
 
 def _scratch(model, data, params, on_manifold: bool):
     """A fresh MjData at ``data``'s pose (and rolling-consistent velocity), after mj_forward."""
-    mj = _mujoco()
+    mj = require_mujoco()
     scratch = mj.MjData(model)
     scratch.qpos[:] = data.qpos
     if on_manifold:
@@ -221,7 +224,7 @@ def joint_space_inertia(model, data, params: RobotParams) -> np.ndarray:
     :func:`velocity_map`. Compare with casmm's ``M_j``; the expected difference is
     :func:`mass_model_difference`.
     """
-    mj = _mujoco()
+    mj = require_mujoco()
     scratch = _scratch(model, data, params, on_manifold=False)
     M = np.zeros((model.nv, model.nv))
     mj.mj_fullM(model, scratch, M)
@@ -250,7 +253,7 @@ def joint_space_bias(model, data, params: RobotParams) -> np.ndarray:
     Compare with casmm's ``C_j nu + N_j``; the expected difference is
     :func:`mass_model_difference`.
     """
-    mj = _mujoco()
+    mj = require_mujoco()
     scratch = _scratch(model, data, params, on_manifold=True)
     q, nu, _ = state_from_engine(model, data)
     a = _Addr.of(model)
@@ -310,7 +313,7 @@ def wall_contact(model, data) -> dict:
         tip towards −x); ``penetration``: ``max(0, −dist)`` over those contacts (m);
         ``n_contacts``.
     """
-    mj = _mujoco()
+    mj = require_mujoco()
     try:
         wall = model.geom(NAMES.wall_geom).id
     except KeyError:
@@ -354,3 +357,80 @@ def tip_sensor_force(model, data) -> np.ndarray:
     f_site = np.array(data.sensordata[adr:adr + 3])
     site = model.site(NAMES.tip_site).id
     return np.array(data.site_xmat[site]).reshape(3, 3) @ f_site
+
+
+class Probe:
+    """What the engine loop reads every step, without the per-call lookups of the functions above.
+
+    The same formulas as :func:`state_from_engine`, :func:`nonholonomic_slip`, :func:`platform_tilt`,
+    :func:`wall_contact` and :func:`tip_sensor_force` (tests/engine/test_checks.py checks that they
+    agree), with the addresses looked up once for ``model``.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+        A rolling scene of :func:`casmm.engine.scene.rolling_scene_mjcf`.
+    params : RobotParams
+        Its parameters (``d``, ``r_w`` of the slip residuals).
+    """
+
+    def __init__(self, model, params: RobotParams):
+        self.mj = require_mujoco()
+        self.model = model
+        a = _Addr.of(model)
+        self.rq, self.rv = a.root_q, a.root_v
+        self.jq, self.jv = a.q, a.v
+        self.sign = WHEEL_SIGN
+        self.P = params
+        try:
+            self.wall = model.geom(NAMES.wall_geom).id
+        except KeyError:
+            self.wall = -1
+        self.tip = model.geom(NAMES.tip_geom).id
+        self.tip_site = model.site(NAMES.tip_site).id
+        self.sensor_adr = int(model.sensor_adr[model.sensor(NAMES.force_sensor).id])
+        self._f6 = np.zeros(6)
+
+    def state(self, d):
+        """``(q, nu, lateral, longitudinal, v, omega, tilt, z)``: casmm's state (θ wrapped), the slip
+        residuals of (39), the platform's forward speed and yaw rate, its tilt and COG height."""
+        P = self.P
+        w, x, y, z = d.qpos[self.rq + 3:self.rq + 7]
+        s = 1.0 / (w * w + x * x + y * y + z * z)
+        r00, r10 = 1 - 2 * s * (y * y + z * z), 2 * s * (x * y + w * z)
+        r20, r21, r22 = 2 * s * (x * z - w * y), 2 * s * (y * z + w * x), 1 - 2 * s * (x * x + y * y)
+        th = math.atan2(r10, r00)
+        jq, jv = d.qpos[self.jq], d.qvel[self.jv]
+        q = np.array([d.qpos[self.rq], d.qpos[self.rq + 1], th, jq[2], jq[3]])
+        nu = np.array([self.sign * jv[0], self.sign * jv[1], jv[2], jv[3]])
+        vx, vy = d.qvel[self.rv], d.qvel[self.rv + 1]
+        wb = d.qvel[self.rv + 3:self.rv + 6]
+        thd = r20 * wb[0] + r21 * wb[1] + r22 * wb[2]
+        c, sn = math.cos(th), math.sin(th)
+        v = c * vx + sn * vy
+        lateral = -vx * sn + vy * c - P.d * thd
+        longitudinal = v - P.r_w * (nu[1] + nu[0]) / 2
+        tilt = math.acos(max(-1.0, min(1.0, r22)))
+        return q, nu, lateral, longitudinal, v, thd, tilt, float(d.qpos[self.rq + 2])
+
+    def wall_contact(self, d):
+        """``(lambda_h, penetration, n_contacts)`` of the tip/wall pair (as :func:`wall_contact`)."""
+        if self.wall < 0 or d.ncon == 0:
+            return 0.0, 0.0, 0
+        g1, g2 = d.contact.geom1, d.contact.geom2
+        idx = np.flatnonzero(((g1 == self.wall) & (g2 == self.tip)) | ((g1 == self.tip) & (g2 == self.wall)))
+        if idx.size == 0:
+            return 0.0, 0.0, 0
+        fx, pen = 0.0, 0.0
+        for i in idx:
+            self.mj.mj_contactForce(self.model, d, int(i), self._f6)
+            frame = d.contact.frame[i].reshape(3, 3)
+            f_on_2 = frame.T @ self._f6[:3]
+            fx += f_on_2[0] if g2[i] == self.tip else -f_on_2[0]
+            pen = max(pen, -float(d.contact.dist[i]))
+        return -fx, pen, int(idx.size)
+
+    def sensor_force(self, d) -> float:
+        """World-x component of the tip force sensor (N; :func:`tip_sensor_force`'s first entry)."""
+        R = d.site_xmat[self.tip_site].reshape(3, 3)
+        return float(R[0] @ d.sensordata[self.sensor_adr:self.sensor_adr + 3])

@@ -1,7 +1,7 @@
 """MuJoCo scene in which the mobile manipulator really rolls on a floor.
 
 :func:`rolling_scene_mjcf` writes MJCF from the same :class:`~casmm.params.RobotParams`
-as the CasADi model. Unlike :func:`casmm.description.planar_mjcf` (joints ``x, y, theta``,
+as the CasADi model. Unlike :func:`casmm.engine.mjcf.planar_mjcf` (joints ``x, y, theta``,
 the nonholonomic constraint never in question), the platform here is a *free* body on
 wheels: constraint (39) is imposed nowhere, it has to emerge from wheel/floor friction,
 and :mod:`casmm.engine.checks` measures how well it does. docs/engine.md gives every
@@ -30,7 +30,7 @@ Bodies
 * ``link1`` (hinge ``theta_1``, vertical), ``link2`` (hinge ``theta_2`` about body −y, so
   positive = tip up), ``tip`` (the sensor point mass ``m_sensor`` welded to link 2, with the
   tip sphere geom, the site ``tip`` and the ``force``/``torque`` sensors ``tip_force`` /
-  ``tip_torque``): the conventions of :mod:`casmm.description`, whose M matches casmm's to
+  ``tip_torque``): the conventions of :mod:`casmm.engine.mjcf`, whose M matches casmm's to
   1e-15. Joint damping ``f_1``, ``f_2`` is the paper's viscous friction ``F``.
 * ``wall``: static box whose face is the plane ``x = surface_x`` (omitted when ``surface_x``
   is None). The tip sphere (radius ``tip_radius``) touches it when the tip site, which is
@@ -105,6 +105,10 @@ from __future__ import annotations
 
 import math
 
+from casmm.engine.mjcf import POINT_INERTIA
+from casmm.engine.mjcf import mjcf_numbers as _f
+from casmm.errors import ConfigError
+from casmm.modes import check_mode
 from casmm.params import RobotParams
 
 __all__ = ["rolling_scene_mjcf", "platform_masses", "contact_damping", "SceneNames", "NAMES", "TIP_RADIUS",
@@ -122,9 +126,6 @@ CASTER_X = 0.20
 #: Accepted values of ``mass_model`` (see :func:`platform_masses`).
 MASS_MODELS = ("compensated", "raw", "lumped")
 
-# Stand-in inertia of the sensor point mass (as casmm.description: MuJoCo rejects a
-# moving body with zero inertia; 1e-15 kg m² is far below every tolerance here).
-_POINT_INERTIA = 1e-15
 
 
 class SceneNames:
@@ -149,10 +150,6 @@ class SceneNames:
 NAMES = SceneNames()
 
 
-def _f(*vals) -> str:
-    return " ".join(repr(float(v)) for v in vals)
-
-
 #: Translational mass of a wheel body in the ``"lumped"`` mass model (kg): MuJoCo needs a
 #: moving body to have mass; 1e-12 kg at the axle changes M_j by ~1e-14 relative.
 WHEEL_STANDIN_MASS = 1e-12
@@ -169,21 +166,20 @@ def platform_masses(params: RobotParams, mass_model: str = "compensated") -> dic
     * ``"lumped"``: casmm's own model: chassis ``m_p`` (minus the wheels' stand-in mass) at the
       COG with ``I_p_zz``, wheels with only their rotational inertia.
     """
-    if mass_model not in MASS_MODELS:
-        raise ValueError(f"mass_model: expected one of {MASS_MODELS}, got {mass_model!r}")
+    check_mode("mass_model", mass_model, MASS_MODELS)
     P = params
     if mass_model == "lumped":
         return {"chassis_mass": P.m_p - 2 * WHEEL_STANDIN_MASS, "wheel_mass": WHEEL_STANDIN_MASS,
                 "chassis_I_zz": P.I_p_zz}
     m_chassis = P.m_p - 2 * P.m_w
     if not m_chassis > 0:
-        raise ValueError(f"RobotParams.m_w: 2*m_w must be < m_p for mass_model={mass_model!r}, "
+        raise ConfigError(f"RobotParams.m_w: 2*m_w must be < m_p for mass_model={mass_model!r}, "
                          f"got m_w={P.m_w}, m_p={P.m_p} (use mass_model='lumped')")
     izz = P.I_p_zz
     if mass_model == "compensated":
         izz = P.I_p_zz - 2 * P.m_w * (P.l ** 2 - P.d ** 2)
         if not izz > 0:
-            raise ValueError(
+            raise ConfigError(
                 f"mass_model='compensated': I_p_zz - 2 m_w (l^2 - d^2) = {izz:.4g} <= 0 for these "
                 "parameters: the wheels at the axle alone carry more yaw inertia than casmm's I_p_zz "
                 "(use mass_model='raw' or 'lumped')")
@@ -201,14 +197,14 @@ def contact_damping(timeconst: float, dmax: float = 0.95) -> float:
 
 def _check_positive(name, value):
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
+        raise ConfigError(f"{name}: expected a finite number > 0, got {value!r}")
 
 
 def _pair2(name, value):
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected two numbers, got {value!r}") from None
+        raise ConfigError(f"{name}: expected two numbers, got {value!r}") from None
     return a, b
 
 
@@ -216,9 +212,9 @@ def _solimp(name, value):
     try:
         vals = [float(v) for v in value]
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected 3 or 5 numbers, got {value!r}") from None
+        raise ConfigError(f"{name}: expected 3 or 5 numbers, got {value!r}") from None
     if len(vals) not in (3, 5):
-        raise ValueError(f"{name}: expected 3 or 5 numbers, got {value!r}")
+        raise ConfigError(f"{name}: expected 3 or 5 numbers, got {value!r}")
     return vals
 
 
@@ -274,25 +270,25 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
         :func:`casmm.engine.checks.set_state` to place it).
     """
     if not isinstance(params, RobotParams):
-        raise ValueError(f"params: expected a RobotParams, got {type(params).__name__}")
+        raise ConfigError(f"params: expected a RobotParams, got {type(params).__name__}")
     P = params
     if not P.z_cog > 0:
-        raise ValueError(f"RobotParams.z_cog: the COG must be above the floor, got {P.z_cog}")
+        raise ConfigError(f"RobotParams.z_cog: the COG must be above the floor, got {P.z_cog}")
     for name, v in (("floor_friction", floor_friction), ("timestep", timestep), ("impratio", impratio),
                     ("tip_radius", tip_radius), ("caster_radius", caster_radius), ("ctrl_limit", ctrl_limit)):
         _check_positive(name, v)
     if surface_x is not None and not (isinstance(surface_x, (int, float)) and math.isfinite(surface_x)):
-        raise ValueError(f"surface_x: expected a finite number or None, got {surface_x!r}")
+        raise ConfigError(f"surface_x: expected a finite number or None, got {surface_x!r}")
     if integrator not in ("Euler", "RK4", "implicit", "implicitfast"):
-        raise ValueError(f"integrator: expected Euler, RK4, implicit or implicitfast, got {integrator!r}")
+        raise ConfigError(f"integrator: expected Euler, RK4, implicit or implicitfast, got {integrator!r}")
     if cone not in ("elliptic", "pyramidal"):
-        raise ValueError(f"cone: expected 'elliptic' or 'pyramidal', got {cone!r}")
+        raise ConfigError(f"cone: expected 'elliptic' or 'pyramidal', got {cone!r}")
     if not (isinstance(noslip_iterations, int) and noslip_iterations >= 0):
-        raise ValueError(f"noslip_iterations: expected an int >= 0, got {noslip_iterations!r}")
+        raise ConfigError(f"noslip_iterations: expected an int >= 0, got {noslip_iterations!r}")
     if not (isinstance(caster_x, (int, float)) and caster_x > 0):
-        raise ValueError(f"caster_x: the caster must be ahead of the COG (> 0), got {caster_x!r}")
+        raise ConfigError(f"caster_x: the caster must be ahead of the COG (> 0), got {caster_x!r}")
     if caster_radius >= P.z_cog:
-        raise ValueError(f"caster_radius: must be below the COG height z_cog={P.z_cog}, got {caster_radius}")
+        raise ConfigError(f"caster_radius: must be below the COG height z_cog={P.z_cog}, got {caster_radius}")
     sr = (4 * timestep, 1.0) if solref is None else _pair2("solref", solref)
     si = _solimp("solimp", solimp)
     wsr = sr if wall_solref is None else _pair2("wall_solref", wall_solref)
@@ -301,7 +297,7 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
     m_chassis, m_wheel, izz = masses["chassis_mass"], masses["wheel_mass"], masses["chassis_I_zz"]
     ixx, iyy = P.I_p_xx, P.I_p_yy
     if not (ixx + iyy >= izz and ixx + izz >= iyy and iyy + izz >= ixx):
-        raise ValueError(
+        raise ConfigError(
             f"mass_model={mass_model!r}: the chassis inertia (I_p_xx, I_p_yy, I_zz) = ({ixx}, {iyy}, {izz:.4g}) "
             "violates the triangle inequality A + B >= C that every rigid body satisfies (MuJoCo rejects it); "
             "I_p_xx and I_p_yy do not enter casmm's planar model, so choose them consistent with I_zz")
@@ -356,7 +352,7 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
           <geom name="link2_visual" type="capsule" fromto="{_f(0, 0, 0, 2 * P.l_2, 0, 0)}" size="0.015"
                 group="1" rgba="0.2 0.6 0.9 1"/>
           <body name="{n.tip_body}" pos="{2 * P.l_2!r} 0 0">
-            <inertial pos="0 0 0" mass="{P.m_sensor!r}" diaginertia="{_f(*[_POINT_INERTIA] * 3)}"/>
+            <inertial pos="0 0 0" mass="{P.m_sensor!r}" diaginertia="{_f(*[POINT_INERTIA] * 3)}"/>
             <geom name="{n.tip_geom}" type="sphere" size="{tip_radius!r}" rgba="0.9 0.7 0.1 1"/>
             <site name="{n.tip_site}" pos="0 0 0" size="0.005"/>
           </body>

@@ -18,19 +18,19 @@ import pytest
 from casmm import RobotParams
 from casmm.cli import main
 from casmm.control import make_controller
-from casmm.engine import (TIP_RADIUS, mass_model_difference, nonholonomic_slip, rolling_scene_mjcf, set_state,
-                          state_from_engine, wall_contact)
-from casmm.metrics import METRIC_KEYS
-from casmm.model.surfaces import Plane
+from casmm.control.function import controller_function
 from casmm.control.gains import Gains
+from casmm.engine import mass_model_difference, state_from_engine
+from casmm.loop import METRIC_KEYS, ClosedLoop, SimOptions
+from casmm.model.surfaces import Plane
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
-from casmm.simulate import ClosedLoop, SimOptions
 from tests.helpers import random_states
 
 mujoco = pytest.importorskip("mujoco", reason="the engine loop needs `pip install mujoco` (test extra)")
 
-from casmm.engine.loop import (CascadeSettings, EngineDiverged, EngineLoop, EngineOptions,  # noqa: E402
-                               controller_function, run_engine)
+from casmm.engine.cascade import cascade_step, model_rate_function
+from casmm.engine.loop import (CascadeSettings, EngineDiverged, EngineLoop, EngineOptions, engine_failure, run_engine,
+                               unwrap_heading)
 
 pytestmark = pytest.mark.engine
 
@@ -74,34 +74,122 @@ def test_controller_function_is_the_one_closed_loop_integrates(name, rng):
         assert np.allclose(xcd_e.full().ravel(), xdot.full().ravel()[npl:npl + ctrl.n_xc], atol=1e-12)
 
 
-def test_engine_reads_agree_with_the_checks(rng):
-    """The loop's fast per-step reads (_Probe) are the formulas of casmm.engine.checks."""
-    from casmm.engine.loop import _Probe
+# ----------------------------------------------------------------------------- the stages of a step
+def _started(opts=None, duration=0.05):
+    loop = EngineLoop(make_controller("robust"), Scenario.paper(1), opts)
+    t_grid = np.arange(int(round(duration / loop.dt_control))) * loop.dt_control
+    return loop, loop._start(mujoco, t_grid, None)
 
-    m = mujoco.MjModel.from_xml_string(rolling_scene_mjcf(P, surface_x=2.0 + TIP_RADIUS))
-    d = mujoco.MjData(m)
-    probe = _Probe(m, P)
-    for q, nu in random_states(rng, 3):
-        set_state(m, d, P, q, nu)
-        d.ctrl[:] = rng.uniform(-2, 2, 4)
-        for _ in range(5):
-            mujoco.mj_step(m, d)
-        mujoco.mj_forward(m, d)
-        q_c, nu_c, _ = state_from_engine(m, d)
-        s = nonholonomic_slip(m, d, P)
-        q_p, nu_p, lat, lon, v, om, _, _ = probe.state(d)
-        assert np.allclose(q_p, q_c, atol=1e-14) and np.allclose(nu_p, nu_c, atol=1e-14)
-        assert np.allclose([lat, lon, v, om], [s["lateral"], s["longitudinal"], s["v"], s["omega"]], atol=1e-13)
-    # a tip pressed into the wall
-    set_state(m, d, P, [1.2, 0.0, 0.0, 0.0, 0.0])
-    tip_x = d.site_xpos[m.site("tip").id][0]
-    m2 = mujoco.MjModel.from_xml_string(rolling_scene_mjcf(P, surface_x=tip_x + TIP_RADIUS - 2e-4))
-    d2 = mujoco.MjData(m2)
-    set_state(m2, d2, P, [1.2, 0.0, 0.0, 0.0, 0.0])
-    wc = wall_contact(m2, d2)
-    lam, pen, n = _Probe(m2, P).wall_contact(mujoco, m2, d2)
-    assert wc["n_contacts"] == n >= 1 and wc["lambda_h"] > 0
-    assert lam == pytest.approx(wc["lambda_h"], rel=1e-12) and pen == pytest.approx(wc["penetration"], rel=1e-12)
+
+@pytest.mark.parametrize("mode", ["torque", "cascade"])
+def test_run_is_start_then_steps(mode):
+    """run() is _start, _step per control step and _result: the same logs, bit for bit."""
+    loop, run = _started(EngineOptions(mode=mode), 0.03)
+    for k in range(30):
+        assert loop._step(mujoco, run, k) is None
+    ref = loop.run(0.03)
+    for name, col in run.logs.items():
+        if name not in ("u", "Theta", "gap_before", "vn_before"):          # added by _result
+            assert np.array_equal(col[:, 0] if col.shape[1] == 1 else col, ref.data[name], equal_nan=True), name
+
+
+def test_start_places_the_engine_at_the_initial_state():
+    loop, run = _started()
+    sc = loop.scenario
+    q, nu, _ = state_from_engine(run.m, run.d)
+    assert np.allclose(q, sc.initial.q0, atol=1e-12) and np.allclose(nu, sc.initial.nu0, atol=1e-12)
+    assert np.array_equal(run.logs["t"][:, 0], np.arange(50) * loop.dt_control)
+    assert np.isnan(run.logs["tau"]).all()                      # nothing measured yet
+    assert np.array_equal(run.e0, np.zeros(3)) and run.lam_last == 0.0
+
+
+def test_plant_stage_imposes_the_true_plant():
+    """Condition 1's perturbed masses and arm damping in the model, d_ext as applied forces."""
+    from casmm.params import PARAM_NAMES
+
+    loop, run = _started(duration=0.6)
+    k = 500
+    run.plant.apply(run.d, k)
+    pt, dk, m = run.logs["p_true"][k], run.logs["d_ext"][k], run.m
+    i = PARAM_NAMES.index
+    assert not np.array_equal(pt, P.vector())                              # perturbed at 0.5 s
+    assert m.body_mass[m.body("link1").id] == pt[i("m_1")] and m.body_mass[m.body("link2").id] == pt[i("m_2")]
+    assert m.body_subtreemass[0] == pytest.approx(m.body_mass.sum(), rel=1e-14)
+    dofs = [int(m.jnt_dofadr[m.joint(j).id]) for j in ("theta_1", "theta_2")]
+    assert np.array_equal(m.dof_damping[dofs], pt[[i("f_1"), i("f_2")]])
+    assert np.array_equal(run.d.qfrc_applied[dofs], -dk[3:5])
+    assert np.array_equal(run.d.xfrc_applied[m.body("platform").id], [-dk[0], -dk[1], 0, 0, 0, -dk[2]])
+
+
+def test_measure_reads_the_engine_after_step1():
+    """The state the controller gets is the engine's at t_k (checks' formulas), noise seeded."""
+    loop, run = _started()
+    meas = loop._measure(mujoco, run)
+    q, nu, _ = state_from_engine(run.m, run.d)
+    assert np.allclose(meas.q, q, atol=1e-14) and np.allclose(meas.nu, nu, atol=1e-14)
+    assert meas.q_meas is meas.q and meas.n_contacts == 0
+    assert np.array_equal(meas.tip, run.d.site_xpos[run.m.site("tip").id])
+    noisy = [_started(EngineOptions(noise_q=1e-3, seed=5)) for _ in range(2)]
+    m1, m2 = (lp._measure(mujoco, r) for lp, r in noisy)
+    assert np.array_equal(m1.q_meas, m2.q_meas) and 0 < np.abs(m1.q_meas - m1.q).max() < 6e-3
+
+
+def test_heading_unwraps_across_pi():
+    th, turns = unwrap_heading(3.1, None, 0.0)
+    assert (th, turns) == (3.1, 0.0)
+    th, turns = unwrap_heading(-3.1, 3.1, turns)                  # crossed +pi going up
+    assert turns == pytest.approx(2 * np.pi) and th == pytest.approx(2 * np.pi - 3.1)
+    th, turns = unwrap_heading(3.1, -3.1, turns)                  # and back
+    assert turns == pytest.approx(0.0, abs=1e-15) and th == pytest.approx(3.1)
+
+
+def test_actuate_torque_mode_saturates_and_cascade_mode_is_the_cascade():
+    loop, run = _started()
+    meas = loop._measure(mujoco, run)
+    lam, iters, split = loop._control(mujoco, run, meas, 0.0, 0.0)
+    act = loop._actuate(run, meas, lam, split)
+    assert iters == 0 and np.abs(act.tau_ctrl).max() > 10          # the paper's start asks for ~125 N m
+    assert np.array_equal(act.tau, np.clip(act.tau_ctrl, -run.lim, run.lim)) and act.cascade is None
+    loop, run = _started(EngineOptions(mode="cascade"))
+    meas = loop._measure(mujoco, run)
+    lam, _, split = loop._control(mujoco, run, meas, 0.0, 0.0)
+    act = loop._actuate(run, meas, lam, split)
+    nudot = np.array(model_rate_function(SURFACE)(meas.q_meas, meas.nu_meas, act.tau_ctrl, lam, P.vector())
+                     .full()).ravel()
+    tau, nxt = cascade_step(loop.options.cascade, run.cascade, meas.q_meas, meas.nu_meas, nudot, loop.dt_control,
+                            P.r_w, P.l, run.lim)
+    assert np.allclose(act.tau, tau, atol=1e-9) and np.allclose(act.cascade.nu_cmd, nxt.nu_cmd, atol=1e-12)
+
+
+def test_hold_runs_the_engine_over_one_control_period():
+    loop, run = _started(EngineOptions(engine_substeps=2))
+    meas = loop._measure(mujoco, run)
+    t0 = run.d.time
+    loop._hold(mujoco, run, 0, np.zeros(4), meas)
+    assert run.d.time - t0 == pytest.approx(loop.dt_control, abs=1e-15)
+    assert np.array_equal(run.d.ctrl, np.zeros(4))
+    assert run.logs["lambda_h"][0, 0] == 0.0 and run.logs["engine_contact"][0, 0] == 0.0
+
+
+def test_algebraic_force_is_the_force_the_engine_then_applies(torque_run):
+    """In contact the controller's force is the fixed point: the engine's force under the torque
+    computed from it. Bound 1e-7 N: the solve's 1e-8 N tolerance plus the final step re-solving
+    the contact from another warm start (measured 1.9e-8 N)."""
+    r = torque_run
+    solved = r.force_iters > 0
+    assert solved.sum() > 100 and np.median(r.force_iters[solved]) <= 6
+    assert np.abs(r.lambda_meas[solved] - r.lambda_h[solved]).max() < 1e-7
+
+
+def test_failure_reasons():
+    class D:
+        qpos, qvel = np.zeros(3), np.zeros(3)
+    assert engine_failure(D, P, np.zeros(4), 0.0, P.z_cog) is None
+    assert "left the floor" in engine_failure(D, P, np.zeros(4), 0.0, P.z_cog + 0.06)
+    assert "tipped over" in engine_failure(D, P, np.zeros(4), 0.4, P.z_cog)
+    assert "exploded" in engine_failure(D, P, np.full(4, 2e6), 0.0, P.z_cog)
+    D.qvel = np.array([0.0, np.nan, 0.0])
+    assert engine_failure(D, P, np.zeros(4), 0.0, P.z_cog) == "non-finite engine state"
 
 
 # ----------------------------------------------------------------------------- torque mode
@@ -171,7 +259,10 @@ def test_delayed_force_with_the_paper_force_gain_is_unstable():
     contact onset (measured 3.45 s) while the same settings with the algebraic force do not."""
     with pytest.raises(EngineDiverged) as info:
         run_engine("torque", 1, duration=3.8, force_measurement="delayed")
-    assert 2.9 < info.value.result.duration < 3.8
+    r = info.value.result
+    assert 2.9 < r.duration < 3.8
+    # delayed: what the controller measured is the force of the previous engine step, exactly
+    assert np.array_equal(r.lambda_meas[1:], r.lambda_h[:-1]) and r.lambda_h.max() > 1.0
 
 
 def test_delayed_force_is_stable_with_a_small_force_gain():

@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from casmm import InitialState, MobileManipulator, RobotParams
-from casmm.engine import (MASS_MODELS, NAMES, TIP_RADIUS, contact_damping, joint_space_bias,
-                          joint_space_inertia, mass_model_difference, nonholonomic_slip,
-                          platform_masses, platform_tilt, rolling_scene_mjcf, set_state,
-                          state_from_engine, tip_sensor_force, velocity_map, wall_contact)
+from casmm.engine import (MASS_MODELS, NAMES, TIP_RADIUS, contact_damping, joint_space_bias, joint_space_inertia,
+                          mass_model_difference, nonholonomic_slip, platform_masses, platform_tilt, rolling_scene_mjcf,
+                          set_state, state_from_engine, tip_sensor_force, velocity_map, wall_contact)
 from tests.helpers import random_states
 
 mujoco = pytest.importorskip("mujoco", reason="the engine scene needs `pip install mujoco` (test extra)")
@@ -160,7 +159,7 @@ def test_inconsistent_inertia_is_rejected_with_a_reason():
 
 
 def test_checks_refuse_a_model_that_is_not_the_rolling_scene():
-    from casmm.description import planar_mjcf
+    from casmm.engine.mjcf import planar_mjcf
     m = mujoco.MjModel.from_xml_string(planar_mjcf(PAPER))
     with pytest.raises(ValueError, match="rolling scene"):
         state_from_engine(m, mujoco.MjData(m))

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from casmm import MobileManipulator, RobotParams
-from casmm.description import planar_mjcf
+from casmm.engine.mjcf import mjcf_numbers, planar_mjcf
+from casmm.errors import ConfigError
 from tests.helpers import random_states
 
 mujoco = pytest.importorskip("mujoco", reason="the engine cross-check needs `pip install mujoco` (test extra)")
@@ -93,3 +94,15 @@ def test_wheel_spin_folded_into_M_matches_wheeled_mujoco(name, rng):
         assert _rel(js["M_j"], S7.T @ M7 @ S7) < REL_TOL
         # Sdot by central differences has ~1e-9 relative error of its own
         assert _rel(js["C_j"] @ nu + js["N_j"], S7.T @ (M7 @ S7dot @ nu + bias7)) < 1e-7
+
+
+def test_numbers_are_written_at_full_precision():
+    """The engine must read the very floats casmm uses: repr, not a rounded format."""
+    x = 0.1 + 0.2
+    assert mjcf_numbers(x, 1, -2.5e-17) == f"{x!r} 1.0 -2.5e-17"
+    assert float(mjcf_numbers(x)) == x
+
+
+def test_wheeled_description_rejects_wheels_heavier_than_the_platform():
+    with pytest.raises(ConfigError, match="RobotParams.m_w"):
+        planar_mjcf(RobotParams.paper().replace(m_w=20.0), wheels=True)

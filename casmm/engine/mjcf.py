@@ -1,6 +1,10 @@
-"""Robot descriptions (MJCF) generated from :class:`~casmm.params.RobotParams`.
+"""MJCF written from :class:`~casmm.params.RobotParams`: the planar description and the XML helpers.
 
-These let an independent rigid-body engine (MuJoCo) check the CasADi model:
+Owns the number formatting every casmm MJCF uses (:func:`mjcf_numbers`, full ``repr`` precision,
+so the engine reads the very floats casmm's model uses) and the point-mass stand-in inertia
+(:data:`POINT_INERTIA`); :mod:`casmm.engine.scene` writes the rolling scene with them.
+
+The planar descriptions let an independent rigid-body engine (MuJoCo) check the CasADi model:
 the same numbers, but kinematics and dynamics computed by code nobody here
 wrote. The engine is an optional dependency; this module only writes XML.
 
@@ -17,18 +21,23 @@ Two planar variants are produced by :func:`planar_mjcf`:
 
 from __future__ import annotations
 
+from casmm.errors import ConfigError
 from casmm.params import RobotParams
 
-__all__ = ["planar_mjcf"]
+__all__ = ["planar_mjcf", "mjcf_numbers", "POINT_INERTIA"]
 
-# MuJoCo rejects moving bodies with zero inertia; the sensor point mass gets
-# this inertia, which is 1e-10 of the smallest link inertia it is added to
-# and therefore below the 1e-9 relative tolerance of the cross-check.
-_POINT_INERTIA = 1e-15
+#: Stand-in inertia of a point mass (kg m^2). MuJoCo rejects moving bodies with zero inertia; the
+#: sensor point mass gets this one, 1e-10 of the smallest link inertia it is added to and so
+#: below the 1e-9 relative tolerance of the cross-check (and every tolerance of the scene).
+POINT_INERTIA = 1e-15
 
 
-def _f(*vals) -> str:
+def mjcf_numbers(*vals) -> str:
+    """``vals`` as an MJCF attribute: space-separated ``repr`` of each float (no rounding)."""
     return " ".join(repr(float(v)) for v in vals)
+
+
+_f = mjcf_numbers
 
 
 def planar_mjcf(params: RobotParams, wheels: bool = False) -> str:
@@ -49,7 +58,7 @@ def planar_mjcf(params: RobotParams, wheels: bool = False) -> str:
     if wheels:
         m_platform = P.m_p - 2 * P.m_w
         if m_platform <= 0:
-            raise ValueError(f"RobotParams.m_w: 2*m_w must be < m_p for the wheeled description, got {P.m_w}")
+            raise ConfigError(f"RobotParams.m_w: 2*m_w must be < m_p for the wheeled description, got {P.m_w}")
         izz = P.I_p_zz
         wheel_xml = "".join(
             f"""
@@ -77,7 +86,7 @@ def planar_mjcf(params: RobotParams, wheels: bool = False) -> str:
           <joint name="theta_2" type="hinge" axis="0 -1 0"/>
           <inertial pos="{P.l_2!r} 0 0" mass="{P.m_2!r}" diaginertia="{_f(P.I_2_zz, P.I_2_yy, P.I_2_xx)}"/>
           <body name="sensor" pos="{2 * P.l_2!r} 0 0">
-            <inertial pos="0 0 0" mass="{P.m_sensor!r}" diaginertia="{_f(*[_POINT_INERTIA] * 3)}"/>
+            <inertial pos="0 0 0" mass="{P.m_sensor!r}" diaginertia="{_f(*[POINT_INERTIA] * 3)}"/>
             <site name="tip" pos="0 0 0"/>
           </body>
         </body>
