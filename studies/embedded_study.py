@@ -4,49 +4,49 @@
 
 Writes results/embedded_study.md, results/embedded_study.png and
 results/benchmarks_export.md (the "## C export" section of the benchmarks).
-Every simulation is a row in build/embedded_study/rows.jsonl (git-ignored; ``--rows``), appended as
-it finishes and keyed by a hash of the closed-loop expression and its
-inputs, so an interrupted run resumes and a code change re-runs exactly what
+Every simulation is a row in build/embedded_study/rows.jsonl (git-ignored; ``--rows``;
+:class:`casmm.store.RowStore`), appended as it finishes and keyed by a digest of the closed-loop
+expression and its inputs, so an interrupted run resumes and a code change re-runs exactly what
 it affects (``--fresh`` ignores the file).
 
-All runs use :class:`casmm.codegen.SampledLoop` — the controller step and
+All runs use :class:`casmm.loop.SampledLoop` — the controller step and
 plant step that `casmm export` generates, composed into one CasADi Function,
 compiled once per variant and mapped over the horizon — so the study and the
-exported C are the same expressions (tests/test_codegen.py checks the C
-against them bit for bit). ~2-4 minutes on 2 cores, most of it compiling.
+exported C are the same expressions (tests/export/test_codegen.py checks the C
+against them bit for bit). The analysis (rate limit, force-loop poles, the compliant-wall map,
+the growth fit) is :mod:`casmm.theory.sampled_data`; this script orchestrates and reports.
+~2-4 minutes on 2 cores, most of it compiling.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import hashlib
-import json
+import io
 import math
 import os
 import platform
 import re
 import shutil
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
+
+from casmm import __version__
+from casmm.control import RobustController
+from casmm.control.gains import Gains, load_gains
+from casmm.export import C_OPT_FLAGS, C_WARN_FLAGS, export, function_sha256
+from casmm.loop import ClosedLoop, SampledLoop
+from casmm.scenario import Scenario
+from casmm.store import RowStore, atomic_write_bytes, atomic_write_text, digest
+from casmm.theory.sampled_data import (CHATTER_TOL, filter_beta, fit_growth, force_kick_response, force_loop_summary,
+                                       k_lambda_max, local_instability, path_inertias, rigid_pole, tau_noise_gain,
+                                       velocity_loop_rate_limit, wall_damping)
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from casmm import __version__  # noqa: E402
-from casmm.codegen import C_OPT_FLAGS, C_WARN_FLAGS, SampledLoop, export, function_sha256  # noqa: E402
-from casmm.control import RobustController, load_gains  # noqa: E402
-from casmm.model import reduced_functions  # noqa: E402
-from casmm.params import RobotParams  # noqa: E402
-from casmm.control.gains import Gains
-from casmm.scenario import Scenario  # noqa: E402
-from casmm.simulate import ClosedLoop  # noqa: E402
 
 #: Control rates of the ZOH sweep (Hz); 800/900/1000 bracket the derived limit.
 RATES = (250, 500, 800, 900, 1000, 2000, 5000, 10000)
@@ -64,10 +64,7 @@ WALL_K_MAP = tuple(np.logspace(2, 9, 29))
 WALL_K_SIM = (1e3, 1e4, 1e5, 1e6, 1e7)
 #: K_lambda values simulated on each compliant wall (plus the paper's 12250).
 WALL_K_LAMBDA = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 12250.0)
-#: A contact run is "stable" when the loaded-contact force has no sample-to-sample chatter: rms of
-#: lambda_h(k) - lambda_h(k-1) over samples with lambda_d > 0.1 N in [3.5, 8.5] s below this (N).
-#: Stable runs measure 1e-3 (the lambda_d slope), unstable ones 0.4-3 N.
-CHATTER_TOL = 0.05
+#: (A contact run is "stable" below casmm.theory.sampled_data.CHATTER_TOL of loaded-contact chatter.)
 #: A rate-sweep run "oscillates" when its summed torque variation exceeds this multiple of the
 #: continuous-time loop's (a local, transient instability that does not diverge).
 TV_OSC = 5.0
@@ -89,57 +86,17 @@ SHIP_CHECK = 2.0
 
 # --------------------------------------------------------------------------------------------- rows
 
-class Rows:
-    """JSON-lines store of finished runs (append as each finishes; resume by key)."""
-
-    def __init__(self, path: Path, fresh: bool):
-        self.path = path
-        self.rows = {}
-        if path.exists() and not fresh:
-            for line in path.read_text().splitlines():
-                try:
-                    r = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line cut by an interruption
-                self.rows[r["key"]] = r
-        elif path.exists():
-            path.unlink()
-
-    computed = 0
-    reused = 0
-
-    def get(self, key):
-        row = self.rows.get(key)
-        self.reused += row is not None
-        return row
-
-    def add(self, row):
-        self.computed += 1
-        self.rows[row["key"]] = row
-        with open(self.path, "a") as fh:
-            fh.write(json.dumps(row, default=float) + "\n")
-
-
-_LOOPS: dict = {}
-
-
+@functools.lru_cache(maxsize=None)
 def loop_for(scenario, dt=1e-3, substeps=1, delay=0, filter_tau=None, contact="rigid", plant="task"):
-    key = (scenario.name, dt, substeps, delay, filter_tau, contact, plant)
-    if key not in _LOOPS:
-        lp = SampledLoop(RobustController(), scenario, plant=plant, dt=dt, substeps=substeps, delay=delay,
-                         filter_tau=filter_tau, contact=contact)
-        _LOOPS[key] = (lp, function_sha256(lp.step))
-    return _LOOPS[key]
+    """The sampled loop of one variant (built once per process) and the sha256 of its step Function."""
+    lp = SampledLoop(RobustController(), scenario, plant=plant, dt=dt, substeps=substeps, delay=delay,
+                     filter_tau=filter_tau, contact=contact)
+    return lp, function_sha256(lp.step)
 
 
 def _key(sha, **inputs) -> str:
-    h = hashlib.sha256(sha.encode())
-    h.update(json.dumps(inputs, sort_keys=True, default=float).encode())
-    return h.hexdigest()[:24]
-
-
-def _finite(v):
-    return None if v is None or not np.isfinite(v) else float(v)
+    """Row key: digest of the step Function's sha256 and the run's inputs (24 hex digits)."""
+    return digest(sha, inputs, length=24)
 
 
 def run_row(rows, section, gains: Gains, scenario, *, dt=1e-3, substeps=1, delay=0, filter_tau=None,
@@ -162,23 +119,7 @@ def run_row(rows, section, gains: Gains, scenario, *, dt=1e-3, substeps=1, delay
            "k3": gains.k[2], "n_steps": n, "diverged_at_s": None if div is None else div * dt,
            "wall_s": time.perf_counter() - tic}
     if div is None:
-        with np.errstate(all="ignore"):
-            m = res.metrics()
-        row.update({k: _finite(m[k]) for k in ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "max_force_err", "tec",
-                                                  "peak_tau")})
-        row["tv_tau"] = _finite(m["tv_tauL"] + m["tv_tauR"] + m["tv_tau1"] + m["tv_tau2"])
-        t = res.t
-        sel = (t >= 3.5) & (t <= min(8.5, t[-1])) & (res.lambda_d > 0.1)
-        dl = np.diff(res.lambda_h)[sel[1:]]
-        row["chatter"] = float(np.sqrt(np.mean(dl ** 2))) if dl.size else None
-        c = (t >= 3.5) & (t < 9.0)
-        ef = (res.lambda_d - res.lambda_h)[c]
-        row["rmse_f_contact"] = float(np.sqrt(np.mean(ef ** 2))) if c.any() else None
-        row["max_force_err_late"] = float(np.abs(ef).max()) if c.any() else None
-        # share of [3.5, 8.5] s with lambda_h <= 0: the compliant wall lost the tip, or the rigid
-        # (bilateral, scheduled) wall had to pull
-        w = (t >= 3.5) & (t <= 8.5)
-        row["no_push"] = float(np.mean(res.lambda_h[w] <= 0)) if w.any() else None
+        row.update(force_loop_summary(res))
     row["stable"] = div is None and (row.get("chatter") is None or row["chatter"] < CHATTER_TOL)
     if "state" in keep and (div is None or div > PERTURB_AT):
         # the state at PERTURB_AT and the forces before it: the base point of perturbation_growth
@@ -194,143 +135,15 @@ def run_row(rows, section, gains: Gains, scenario, *, dt=1e-3, substeps=1, delay
     return row
 
 
-# --------------------------------------------------------------------------------------------- analysis
-
-def path_inertias(scenario, every=20):
-    """True-plant ``M_ST`` along the continuous-time reference run (ClosedLoop) of ``scenario``.
-
-    Returns t, q, contact flag, the true M_ST (Section 4 perturbed masses at t) and the tip
-    normal mass ``1 / (M_ST^-1)_33``.
-    """
-    import casadi as ca
-
-    from casmm.scenario import Disturbance
-
-    res = ClosedLoop(RobustController(), scenario).run()
-    red = reduced_functions(scenario.surface)
-    p = RobotParams.paper().vector()
-    ts, ps = ca.SX.sym("t"), ca.SX.sym("p", len(p))
-    s = scenario.disturbance.unc_scale
-    p_true = ca.Function("p_true", [ts, ps], [ps + s * (Disturbance(1.0, 1.0).true_params(ts, ps) - ps)])
-    idx = np.arange(0, len(res.t), every)
-    M = np.array([np.array(red.M_ST(res.q[i], np.array(p_true(res.t[i], p)).ravel())) for i in idx])
-    return {"t": res.t[idx], "q": res.q[idx], "contact": res.contact[idx] > 0.5, "M": M,
-            "m_n": 1.0 / np.array([np.linalg.inv(m)[2, 2] for m in M])}
-
-
-def velocity_loop_rate_limit(path, k) -> tuple[float, float]:
-    """Worst ``lambda_max`` of the sampled velocity loop along ``path`` (1/s) and when: f_min = lambda_max / 2.
-
-    Free motion: ``M_ST^-1 diag(k)``. In rigid contact the normal axis is held by the wall, so the
-    tangential block ``M_tt^-1 diag(k_1, k_2)`` (inertia with u2'' = 0).
-    """
-    lam = velocity_loop_eigs(path, k)
-    i = int(np.argmax(lam))
-    return float(lam[i]), float(path["t"][i])
-
-
-def velocity_loop_eigs(path, k) -> np.ndarray:
-    """``lambda_max`` of the velocity loop at every sample of ``path`` (see velocity_loop_rate_limit)."""
-    k = np.asarray(k, dtype=float)
-    lam = []
-    for M, c in zip(path["M"], path["contact"]):
-        A = np.linalg.solve(M[:2, :2], np.diag(k[:2])) if c else np.linalg.solve(M, np.diag(k))
-        lam.append(float(np.max(np.linalg.eigvals(A).real)))
-    return np.array(lam)
-
-
-def local_instability(path, k, rate) -> tuple[float, float]:
-    """How long (s) the frozen-time condition ``lambda_max < 2 rate`` fails along ``path``, and the
-    largest per-sample growth ``|1 - lambda_max / rate|`` there."""
-    lam = velocity_loop_eigs(path, k)
-    bad = lam > 2 * rate
-    dt_path = float(np.median(np.diff(path["t"])))
-    return float(bad.sum() * dt_path), float(np.max(np.abs(1 - lam / rate)))
-
-
-@functools.lru_cache(maxsize=None)
-def _zoh(m, k_w, c_w, Ts):
-    """Exact ZOH discretisation of ``m p'' = F - k_w p - c_w p'`` (does not depend on the gains)."""
-    A = np.array([[0.0, 1.0], [-k_w / m, -c_w / m]])
-    B = np.array([[0.0], [1.0 / m]])
-    E = sla.expm(np.block([[A, B], [np.zeros((1, 3))]]) * Ts)
-    return E[:2, :2], E[:2, 2:]
-
-
-def normal_axis_rho(m, k3, a, b, K, k_w, c_w, Ts, delay, beta=1.0):
-    """Spectral radius of the sampled normal-axis loop on a compliant wall (linearised, in contact).
-
-    ``m p'' = F - k_w p - c_w p'`` between samples with ``F`` held, discretised exactly;
-    ``F(k) = k_3 (-p' - a p + b e0) - K_lambda lambda_meas(k)``, ``e0(k+1) = e0(k) - Ts p(k)``,
-    ``lambda_meas`` the sensor model of SampledLoop (delay ``d``, filter ``beta``) of the wall force
-    ``k_w p + c_w p'``. ``a = alpha1_3 + alpha2_3``, ``b = alpha1_3 alpha2_3``.
-    """
-    Phi, Gam = _zoh(float(m), float(k_w), float(c_w), float(Ts))
-    n = 3 + (0 if delay == 0 else 1 + delay)
-    C = np.zeros(n)
-    C[0], C[1] = k_w, c_w
-    lam = C.copy() if delay == 0 else np.zeros(n)
-    if delay:
-        lam[3], lam[3 + delay] = 1 - beta, beta
-    F = k3 * np.r_[-a, -1.0, b, np.zeros(n - 3)] - K * lam
-    Ad = np.zeros((n, n))
-    Ad[0:2, 0:2] = Phi
-    Ad[0:2, :] += Gam @ F[None, :]
-    Ad[2, 2], Ad[2, 0] = 1.0, -Ts
-    if delay:
-        Ad[3, :] = lam
-        Ad[4, :] = C
-        for i in range(1, delay):
-            Ad[4 + i, 3 + i] = 1.0
-    return float(np.max(np.abs(np.linalg.eigvals(Ad))))
-
-
-def k_lambda_max(m, gains: Gains, k_w, Ts, delay, beta=1.0):
-    """Largest K_lambda with the normal-axis loop stable (0 if unstable at K = 0), by bisection."""
-    k3, a, b = gains.k[2], gains.alpha1[2] + gains.alpha2[2], gains.alpha1[2] * gains.alpha2[2]
-    c_w = wall_damping(k_w)  # a property of the wall: fixed by m_ref, not by the mass at hand
-    f = lambda K: normal_axis_rho(m, k3, a, b, K, k_w, c_w, Ts, delay, beta) < 1  # noqa: E731
-    if not f(0.0):
-        return 0.0
-    lo, hi = 1e-4, 1e7
-    if f(hi):
-        return math.inf
-    for _ in range(60):
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if f(mid) else (lo, mid)
-    return lo
-
-
-_M_REF = {"m": None}
-
-
-def wall_damping(k_w, m=None):
-    """c_w = 2 zeta_w sqrt(k_w m_ref): a fixed damping ratio for the tip's normal mass in contact."""
-    return 2 * WALL_ZETA * math.sqrt(k_w * (_M_REF["m"] if m is None else _M_REF["m"]))
-
-
-def beta_of(dt, filter_tau):
-    return 1.0 if filter_tau is None else 1 - math.exp(-dt / filter_tau)
-
-
-def rigid_pole(K, delay, beta=1.0):
-    """|z| of the rigid-contact force loop with delay (and filter): the derived law."""
-    if delay == 0:
-        return 0.0
-    if beta < 1.0:
-        return abs(1 - beta * (1 + K))  # delay 1 + filter: z = 1 - beta (1 + K)
-    return K ** (1.0 / delay)           # z^d = -K
-
+# --------------------------------------------------------------------------------------------- growth
 
 def perturbation_growth(rows, scenario, gains, delay, filter_tau, ref_row):
-    """Per-sample growth of the force loop's own response, measured by a twin run.
+    """Per-sample growth of the force loop's own response, measured by a twin run (cached in ``rows``).
 
-    From the exact-loop state at t = 5 s (in contact) with the sensor state filled from the forces
-    before it, run the delayed loop twice for PERTURB_STEPS samples, the second time with the
-    newest buffered force sample kicked by PERTURB_EPS. In rigid contact the motion does not depend
-    on lambda_c (the wall absorbs it), so the two runs have the same states and the difference of
-    their lambda_h is the homogeneous response of the force recursion alone. Returns
-    ``(growth, |difference| series)``; growth fitted by :func:`fit_growth`.
+    From the exact-loop state at t = 5 s (in contact, ``ref_row``) the delayed loop is run twice for
+    PERTURB_STEPS samples, the second time with the newest force sample kicked by PERTURB_EPS
+    (:func:`casmm.theory.sampled_data.force_kick_response`). Returns ``(growth, |difference| series)``;
+    growth fitted by :func:`casmm.theory.sampled_data.fit_growth`.
     """
     lp, sha = loop_for(scenario, 1e-3, 1, delay, filter_tau, "rigid")
     key = _key(sha, v=ROW_VERSION, kind="growth", g=gains.to_dict(), x=ref_row.get("x_at"))
@@ -338,57 +151,12 @@ def perturbation_growth(rows, scenario, gains, delay, filter_tau, ref_row):
     if row is None:
         if ref_row.get("x_at") is None:
             return None, []
-        lam = ref_row["lam_before"]
-        sensor = np.r_[lam[-1], lam[::-1][:delay]]  # m = lambda(k-1); b_i = lambda(k-i)
-        x0 = np.r_[ref_row["x_at"], sensor]
-        x1 = x0.copy()
-        x1[lp.n_xp + lp.n_xc + 1] += PERTURB_EPS
-        t0 = PERTURB_AT * 1e-3
-        with np.errstate(all="ignore"):
-            r0 = lp.run("compiled", gains=gains, n_steps=PERTURB_STEPS, t0=t0, x0=x0, check=False)
-            r1 = lp.run("compiled", gains=gains, n_steps=PERTURB_STEPS, t0=t0, x0=x1, check=False)
-            dev = np.abs(r1.lambda_h - r0.lambda_h)
+        dev = force_kick_response(lp, gains, ref_row["x_at"], ref_row["lam_before"], delay, PERTURB_AT * 1e-3,
+                                  PERTURB_STEPS, PERTURB_EPS)
         row = {"key": key, "section": "growth", "dev": [float(v) if np.isfinite(v) else None for v in dev]}
         rows.add(row)
     dev = np.array([np.nan if v is None else v for v in row["dev"]])
     return fit_growth(dev, delay), dev
-
-
-def fit_growth(dev, delay):
-    """Per-sample growth of ``|dev|``: log-linear fit of its envelope over blocks of one oscillation
-    period (2 samples, 4 for delay 2), until it decays by 1e5 (the round-off floor of the twin runs is
-    ~1e-7 of the kick) or grows by 1e9."""
-    dev = np.asarray(dev, dtype=float)
-    block = 4 if delay == 2 else 2  # one period of the d = 2 (period 4) or d = 1 (period 2) oscillation
-    with np.errstate(all="ignore"):
-        env = np.array([np.nanmax(dev[i:i + block]) if np.isfinite(dev[i:i + block]).any() else np.nan
-                        for i in range(0, len(dev) - block, block)])
-    if not env.size or not np.isfinite(env[0]) or env[0] <= 0:
-        return None
-    n = 1
-    while n < len(env) and np.isfinite(env[n]) and 1e-5 * env[0] < env[n] < 1e9 * env[0]:
-        n += 1
-    if n < 2:
-        # growth so fast that one period already exceeds the range: fit the samples themselves
-        k = np.flatnonzero(np.isfinite(dev) & (dev > 0))[:block + 1]
-        if k.size < 2:
-            return None
-        return float(np.exp(np.polyfit(k, np.log(dev[k]), 1)[0]))
-    slope = np.polyfit(np.arange(n), np.log(env[:n]), 1)[0]
-    return float(np.exp(slope / block))
-
-
-def tau_noise_gain(gains: Gains, q, scenario) -> float:
-    """|d tau / d lambda_h| (N m per N of force-sensor error) at a contact configuration."""
-    from casmm.codegen import controller_step_function
-    import casadi as ca
-
-    f = controller_step_function(RobustController(gains), scenario)
-    lam = ca.MX.sym("l")
-    args = [q, np.zeros(4), lam, 6.0, 1e-3, np.zeros(3), RobustController(gains).gain_vector(),
-            RobotParams.paper().vector()]
-    J = ca.Function("J", [lam], [ca.jacobian(f(*args)[0], lam)])
-    return float(np.linalg.norm(np.array(J(0.0))))
 
 
 # --------------------------------------------------------------------------------------------- benchmark
@@ -475,7 +243,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows_path = Path(args.rows)
     rows_path.parent.mkdir(parents=True, exist_ok=True)
-    rows = Rows(rows_path, args.fresh)
+    rows = RowStore(rows_path, fresh=args.fresh)
     t_start = time.perf_counter()
     sc1, sc2 = Scenario.paper(1), Scenario.paper(2)
     paper = Gains.paper()
@@ -487,9 +255,9 @@ def main(argv=None) -> int:
     masses = paths["paper-1"]
     contact = masses["contact"]
     m_contact = masses["m_n"][contact]
-    _M_REF["m"] = float(np.median(m_contact))
+    # the wall's damping is fixed by a damping ratio for the median normal mass in contact
+    m_ref = float(np.median(m_contact))
     limits = {name: velocity_loop_rate_limit(pth, paper.k) for name, pth in paths.items()}
-    f_min = limits["paper-1"][0] / 2
 
     # ---------------------------------------------------------------- 1. control rate (ZOH)
     print("1. control rate sweep", flush=True)
@@ -513,7 +281,7 @@ def main(argv=None) -> int:
                 ("delay 1 + filter 20 ms", 1, 0.020)]
     delay_rows = []
     for name, d, tf in variants:
-        beta = beta_of(1e-3, tf)
+        beta = filter_beta(1e-3, tf)
         limit = 2 / beta - 1 if tf else 1.0
         for K in sorted({round(limit * f, 6) for f in (0.5, 0.9, 0.98, 1.02, 1.1, 2.0)} | {12250.0}):
             g = replace(paper, K_lambda=(K,))
@@ -524,13 +292,13 @@ def main(argv=None) -> int:
 
     # ---------------------------------------------------------------- 3. compliant wall map
     print("3. compliant wall: linear map + simulations", flush=True)
-    ship_beta = beta_of(1e-3, SHIP_FILTER_TAU)
+    ship_beta = filter_beta(1e-3, SHIP_FILTER_TAU)
     ship_base = replace(paper, k=(paper.k[0], paper.k[1], SHIP_K3))
     m_lo, m_hi = float(m_contact.min()), float(m_contact.max())
     m_grid = np.unique(np.r_[np.quantile(m_contact, [0, 0.25, 0.5, 0.75, 1.0])])
 
     def worst_kmax(gains, k_w, d, beta):
-        return min(k_lambda_max(m, gains, k_w, 1e-3, d, beta) for m in m_grid)
+        return min(k_lambda_max(m, gains, k_w, wall_damping(k_w, m_ref, WALL_ZETA), 1e-3, d, beta) for m in m_grid)
 
     lin = {(name, k_w): worst_kmax(g, k_w, d, b) for name, g, d, b in
            [("paper d0", paper, 0, 1.0), ("paper d1", paper, 1, 1.0), ("ship", ship_base, 1, ship_beta)]
@@ -540,7 +308,7 @@ def main(argv=None) -> int:
     ship = replace(ship_base, K_lambda=(ship_K,))
     wall_rows = []
     for k_w in WALL_K_SIM:
-        wall = (k_w, wall_damping(k_w))
+        wall = (k_w, wall_damping(k_w, m_ref, WALL_ZETA))
         for d in (0, 1):
             for K in WALL_K_LAMBDA:
                 g = replace(paper, K_lambda=(K,))
@@ -566,13 +334,14 @@ def main(argv=None) -> int:
         entry["rigid"] = {sc.name: run_row(rows, "ship", g, sc, delay=d, filter_tau=tf, label=f"{name} {sc.name}",
                                            keep=("series",)) for sc in (sc1, sc2)}
         entry["walls"] = {k_w: run_row(rows, "ship", g, sc1, substeps=int(round(1e-3 / PLANT_H)), delay=d,
-                                       filter_tau=tf, contact="compliant", wall=(k_w, wall_damping(k_w)),
+                                       filter_tau=tf, contact="compliant",
+                                       wall=(k_w, wall_damping(k_w, m_ref, WALL_ZETA)),
                                        n_steps=9000, label=f"{name} k_w={k_w:.0e}",
                                        keep=("series",) if k_w == 1e5 else ())
                           for k_w in WALL_K_SIM}
         entry["f_min"] = {name: velocity_loop_rate_limit(pth, g.k)[0] / 2 for name, pth in paths.items()}
         entry["noise_gain"] = tau_noise_gain(g, q_c, sc1)
-        entry["wall_kmax"] = min(worst_kmax(g, k_w, d, beta_of(1e-3, tf)) for k_w in WALL_K_MAP)
+        entry["wall_kmax"] = min(worst_kmax(g, k_w, d, filter_beta(1e-3, tf)) for k_w in WALL_K_MAP)
         cand_rows.append(entry)
 
     # ---------------------------------------------------------------- 5. benchmark
@@ -580,17 +349,18 @@ def main(argv=None) -> int:
     if not args.no_bench:
         print("5. benchmark of the C export", flush=True)
         bench_md = benchmark(out, notes)
-        (out / "benchmarks_export.md").write_text(bench_md)
+        atomic_write_text(out / "benchmarks_export.md", bench_md)
 
     # ---------------------------------------------------------------- figure and report
     write_figure(out / "embedded_study.png", rate_rows, delay_rows, lin, wall_rows, cand_rows,
                  {name: lim[0] / 2 for name, lim in limits.items()}, ship_K)
-    lin_ref = {(name, k_w): k_lambda_max(_M_REF["m"], g, k_w, 1e-3, d, b) for name, g, d, b in
+    lin_ref = {(name, k_w): k_lambda_max(m_ref, g, k_w, wall_damping(k_w, m_ref, WALL_ZETA), 1e-3, d, b)
+               for name, g, d, b in
                [("paper d0", paper, 0, 1.0), ("paper d1", paper, 1, 1.0)] for k_w in WALL_K_MAP}
     local = {(name, rate): local_instability(pth, paper.k, rate) for name, pth in paths.items() for rate in RATES}
     md = report(rate_rows + [(r, sc, row, "joint") for r, sc, row in joint_rows], delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_lo, m_hi, limits, ship_K,
-                ship_beta, notes, time.perf_counter() - t_start, local, (rows.computed, rows.reused))
-    (out / "embedded_study.md").write_text(md)
+                ship_beta, notes, time.perf_counter() - t_start, local, (rows.computed, rows.reused), m_ref=m_ref)
+    atomic_write_text(out / "embedded_study.md", md)
     print(f"wrote {out / 'embedded_study.md'}, {out / 'embedded_study.png'}"
           + ("" if args.no_bench else f", {out / 'benchmarks_export.md'}")
           + f" in {time.perf_counter() - t_start:.0f} s")
@@ -692,21 +462,23 @@ def write_figure(path, rate_rows, delay_rows, lin, wall_rows, cand_rows, f_mins,
     d_.set(xlim=(2.8, 9.4), ylim=(-0.5, 2.5), xlabel="t (s)", ylabel="λ_h (N)", title="(d) force tracking")
     d_.legend(fontsize=5)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
     plt.close(fig)
+    atomic_write_bytes(path, png.getvalue())
 
 
 def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_lo, m_hi, limits, ship_K,
-           ship_beta, notes, elapsed, local, counts=(0, 0)) -> str:
+           ship_beta, notes, elapsed, local, counts=(0, 0), *, m_ref: float) -> str:
     lam_max, t_lam = limits["paper-1"]
     f_min = lam_max / 2
     lam2, t_lam2 = limits["paper-2"]
     L = ["# Embedded study: what survives sampling, sensor delay and a compliant wall", "",
          f"Generated by `python studies/embedded_study.py` (casmm {__version__}) in {elapsed:.0f} s "
          f"({counts[0]} runs computed, {counts[1]} reused from the resume file); "
-         f"do not edit. Every run is the sampled-data loop of `casmm.codegen.SampledLoop` — the controller "
+         f"do not edit. Every run is the sampled-data loop of `casmm.loop.SampledLoop` — the controller "
          f"step and plant step that `casmm export` generates (checked bit for bit against the C in "
-         f"tests/test_codegen.py) — compiled and mapped over the horizon. Robust controller, task plant, "
+         f"tests/export/test_codegen.py) — compiled and mapped over the horizon. Robust controller, task plant, "
          f"scheduled contact, condition 1 unless stated. Conventions: the controller runs at the sample "
          f"rate and its torque is held (ZOH); e0 is integrated by forward Euler at the sample rate; the "
          f"plant is RK4 with the held torque.", ""]
@@ -835,10 +607,9 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
             "removes less than half of it.", ""]
 
     # 3 ----------------------------------------------------------------
-    m_ref = _M_REF["m"]
     L += ["## 3. Compliant wall: stable K_λ vs stiffness", "",
           "**Contact law.** `lambda = max(0, k_w p + c_w p')` for penetration `p = u2 > 0`, else 0 "
-          "(`casmm.codegen.compliant_wall_force`), applied through the plant's `lam_ext` along the "
+          "(`casmm.loop.compliant_wall_force`), applied through the plant's `lam_ext` along the "
           "constraint direction with the rigid constraint off. A Kelvin-Voigt spring-damper is the simplest "
           "law with a stiffness and a damping that a user can identify from a tap test; the clip keeps the "
           "wall from pulling when the tip retracts faster than the spring relaxes, and there is no force "
@@ -851,7 +622,7 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
           "**Linear map.** Near a loaded contact the normal axis is `m p'' = F - k_w p - c_w p'` with the "
           "controller's normal force `F = k_3 r_3 + lambda_c` held over the sample, "
           "`r_3 = -p' - (alpha1_3 + alpha2_3) p + alpha1_3 alpha2_3 e0_3`: a 3 + d state discrete system "
-          "(exact ZOH discretisation; `casmm`-free, `normal_axis_rho` in the study). Its spectral radius "
+          "(exact ZOH discretisation; `casmm.theory.sampled_data.normal_axis_rho`). Its spectral radius "
           "gives the largest stable K_λ (bisection), taken as the worst over the normal masses met in "
           "contact. **Simulation**: the full nonlinear loop; unstable = divergence or a sample-to-sample "
           f"chatter of the loaded-contact force above {CHATTER_TOL} N rms.", ""]
@@ -878,7 +649,7 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
             return f"{fmt(lin[(name, k_w)], '.3g')} / {fmt(lin_ref[(name, k_w)], '.3g')}"
 
         if any(abs(k_w - s) / s < 1e-9 for s in WALL_K_SIM) or k_w in (1e2, 1e8, 1e9):
-            wr.append([f"{k_w:.0e}", wall_damping(k_w), math.sqrt(k_w / m_ref) * 1e-3,
+            wr.append([f"{k_w:.0e}", wall_damping(k_w, m_ref, WALL_ZETA), math.sqrt(k_w / m_ref) * 1e-3,
                        both("paper d0"), bracket(sims[0]), both("paper d1"), bracket(sims[1])])
     L += [table(hdr, wr), ""]
     band = [k for k in WALL_K_MAP if lin[("paper d0", k)] == 0.0]

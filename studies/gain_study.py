@@ -1,23 +1,26 @@
 """Gain study: what Theorem 1 guarantees for the paper's gains and for synthesised ones.
 
-    python studies/gain_study.py --out results [--quick]
+    python studies/gain_study.py --out results [--quick] [--fresh]
 
 Writes ``gain_study.csv`` (one row per gain set x test condition: all Table 6 metrics, peak
 torque, condition (29), rho, every certificate's validity, eps3 and reason, the simulated
 lim sup against eps3), ``gain_study_pareto.csv`` (certified bound vs effort), ``gain_study.png``
-and ``gain_study.md``. Rows are appended as they finish and skipped on a rerun (resume); the
-tuned gains are cached in ``gain_study_tuned.json`` and the SLSQP ones are also written as the
-gains file ``tuned_gains.json`` (read by ``casmm simulate --gains`` and the engine study).
-Everything is seeded. ``gain_study_stamp.json`` holds a hash of the source the rows were computed
-with; when it differs from the current source, the cached rows are discarded and recomputed, so a
-code change never leaves stale numbers behind a resume.
+and ``gain_study.md``; the tuned gains as ``gain_study_tuned.json``, and the SLSQP ones also as
+the gains file ``tuned_gains.json`` (read by ``casmm simulate --gains`` and the engine study).
+Every output is written atomically. Everything is seeded.
+
+Finished work (the tuning, each row, the Pareto rows) is kept in ``gain_study_rows.jsonl``
+(:class:`casmm.store.RowStore`), appended as it finishes, so a rerun resumes; the store is
+stamped with a digest of the sources the numbers depend on (:data:`STAMP_SOURCES`, and
+``--quick``), and a code change discards it, so a change never leaves stale numbers behind a
+resume. ``--fresh`` discards it by hand.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
+import io
 import json
 import math
 import sys
@@ -26,11 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
-from casmm.certificate import CERTIFICATES, verify
-from casmm.lyapunov import k_required_29
 from casmm.control.gains import Gains
+from casmm.loop import SimOptions
 from casmm.scenario import Scenario
-from casmm.synthesis import RobotProblem, pareto_front, tune_bound, tune_tracking
+from casmm.store import RowStore, atomic_write_bytes, atomic_write_text, digest, source_digest
+from casmm.theory import (CERTIFICATES, ConfigurationRegion, RobotProblem, bound_curves_sampled, default_s_grid,
+                          initial_z, k_required_29, pareto_front, reference_run, trajectory_check, tune_bound,
+                          tune_tracking, verify)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SEED = 20220321
 #: Hand-picked moderate gains: |alpha| >= 1 so sigma > 0, k large enough that k dominates
@@ -43,58 +50,36 @@ FIELDS = ["case", "condition", "k", "alpha1", "alpha2", "K_lambda", "simulation"
           "limsup_u_err"] + [f"{c}_{f}" for c in CERTIFICATES for f in ("valid", "domain_ok", "eps3", "ratio",
                                                                            "reason")] + ["wall_s"]
 
-
-#: Source whose change invalidates the cached rows (the model, closed loop, theory and this study).
-STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params.py", "casmm/plant.py",
-                 "casmm/simulate.py", "casmm/metrics.py", "casmm/lyapunov.py", "casmm/certificate.py",
-                 "casmm/synthesis.py", "studies/gain_study.py")
-CACHED = ("gain_study.csv", "gain_study_pareto.csv", "gain_study_tuned.json")
-
-
-def source_stamp(quick: bool) -> str:
-    """sha256 over the study's sources (content, not mtimes: a fresh clone keeps the stamp)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(b"quick" if quick else b"full")
-    for name in STAMP_SOURCES:
-        p = root / name
-        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
-
-
-def check_stamp(out: Path, quick: bool) -> None:
-    """Discard cached rows computed by other source (or another --quick setting) than the current one."""
-    stamp_path = out / "gain_study_stamp.json"
-    stamp = source_stamp(quick)
-    old = json.loads(stamp_path.read_text()).get("sha256") if stamp_path.exists() else None
-    if old != stamp:
-        stale = [n for n in CACHED if (out / n).exists()]
-        if stale:
-            log(f"source changed since the cached rows were computed: recomputing ({', '.join(stale)})")
-        for n in stale:
-            (out / n).unlink()
-        stamp_path.write_text(json.dumps({"sha256": stamp, "quick": quick, "sources": list(STAMP_SOURCES)}, indent=1))
+#: Source whose change invalidates the stored rows (the model, closed loop, theory and this study).
+STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params.py", "casmm/loop", "casmm/theory",
+                 "studies/gain_study.py")
+#: The resume file in the output folder.
+ROWS_FILE = "gain_study_rows.jsonl"
 
 
 def log(msg):
     print(f"gain_study: {msg}", file=sys.stderr, flush=True)
 
 
-def read_rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with path.open() as fh:
-        return list(csv.DictReader(fh))
+def csv_cells(row: dict, fields) -> dict:
+    """``row`` as the strings ``csv.DictWriter`` writes for ``fields`` (missing: empty), read back.
+
+    Stored rows hold these cells, so the CSV written from them is byte for byte the one the rows
+    would give directly, and the report reads the same strings a ``csv.DictReader`` would.
+    """
+    buf = io.StringIO(newline="")
+    csv.DictWriter(buf, fieldnames=fields).writerow({k: row.get(k, "") for k in fields})
+    return dict(zip(fields, next(csv.reader(io.StringIO(buf.getvalue(), newline="")))))
 
 
-def append_row(path: Path, row: dict, fields):
-    new = not path.exists()
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        if new:
-            w.writeheader()
-        w.writerow({k: row.get(k, "") for k in fields})
+def csv_text(rows: list[dict], fields) -> str:
+    """Header and ``rows`` (cells) as CSV text."""
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k, "") for k in fields})
+    return buf.getvalue()
 
 
 def fmt(x, spec=".4g"):
@@ -113,34 +98,37 @@ def fmt(x, spec=".4g"):
     return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, spec))
 
 
-def tuned_gains(out: Path, quick: bool) -> dict:
-    """Tracking-tuned (SLSQP, exact gradients) and Nelder-Mead gains, cached in gain_study_tuned.json."""
-    cache = out / "gain_study_tuned.json"
-    if cache.exists():
-        return json.loads(cache.read_text())
+def tuned_gains(store: RowStore, quick: bool) -> dict:
+    """Tracking-tuned (SLSQP, exact gradients) and Nelder-Mead gains, stored under the key ``tuned``."""
+    row = store.get("tuned")
+    if row is not None:
+        return row["data"]
     problem = RobotProblem()
     limit = 40.0 if quick else 150.0
     runs = tune_tracking(problem, max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 80,
                          seed=SEED, progress=log)
     data = {k: v.to_dict() for k, v in runs.items()}
-    cache.write_text(json.dumps(data, indent=1, default=str))
+    store.add({"key": "tuned", "data": data})
     return data
 
 
 def write_tuned_gains(out: Path, tuned: dict) -> None:
-    """The SLSQP-tuned gains as a gains file (``casmm simulate --gains``, the engine study)."""
+    """The tuning results (``gain_study_tuned.json``) and the SLSQP-tuned gains as a gains file
+    (``tuned_gains.json``: ``casmm simulate --gains``, the engine study), both atomically."""
+    atomic_write_text(out / "gain_study_tuned.json", json.dumps(tuned, indent=1, default=str))
     if "gradient" not in tuned:
         return
     v = tuned["gradient"]
-    Gains.from_dict(v["gains"]).to_file(
-        out / "tuned_gains.json", controller="robust", tool="studies/gain_study.py", method=v["method"],
-        objective_value=v["objective"], status=v["status"], seed=SEED,
-        note="tracking-tuned (exact gradients, peak-torque budget 250 N m); no certificate covers these gains")
+    gains = Gains.from_dict(v["gains"])
+    prov = dict(controller="robust", tool="studies/gain_study.py", method=v["method"], objective_value=v["objective"],
+                status=v["status"], seed=SEED,
+                note="tracking-tuned (exact gradients, peak-torque budget 250 N m); no certificate covers these gains")
+    # the layout of Gains.to_file, written atomically
+    atomic_write_text(out / "tuned_gains.json", json.dumps({"gains": gains.to_dict(), **prov}, indent=2))
 
 
 def study_row(case: str, gains: Gains, condition: int, quick: bool) -> dict:
-    from casmm.simulate import SimOptions
-
+    """``casmm verify`` of ``gains`` on test condition ``condition``, summarised as one CSV row."""
     sc = Scenario.paper(condition)
     t0 = time.perf_counter()
     for substeps in (1, 2, 4):
@@ -165,7 +153,6 @@ def study_row(case: str, gains: Gains, condition: int, quick: bool) -> dict:
                     f"{c}_ratio": ratios.get(c, "") if isinstance(ratios, dict) else "",
                     f"{c}_reason": d["reason"][:200]})
     row["wall_s"] = time.perf_counter() - t0
-    row["_report"] = rep
     return row
 
 
@@ -240,8 +227,10 @@ def plot(out: Path, rows: list[dict], pareto: list[dict], reports: dict):
         c.set_xlabel("t [s]")
         c.set_title("V along the run")
     fig.tight_layout()
-    fig.savefig(out / "gain_study.png", dpi=120)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
     plt.close(fig)
+    atomic_write_bytes(out / "gain_study.png", png.getvalue())
 
 
 def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra: dict):
@@ -287,59 +276,52 @@ def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra
                  + ", ".join(f"{n} = {fmt(tuple(g), '.4g')}" for n, g in v["gains"].items()) + ", "
                  f"peak torque {fmt(m.get('peak_tau'))}, status: {v['status']}")
     L += ["", "## Answers", ""] + [f"* {a}" for a in extra.get("answers", [])]
-    (out / "gain_study.md").write_text("\n".join(L) + "\n")
+    atomic_write_text(out / "gain_study.md", "\n".join(L) + "\n")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="results")
-    ap.add_argument("--quick", action="store_true", help="fewer samples, shorter searches (smoke test)")
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "gain_study.csv"
-    check_stamp(out, args.quick)
-    tuned = tuned_gains(out, args.quick)
-    write_tuned_gains(out, tuned)
-    cases = [("paper", Gains.paper()), ("moonshot-candidate", MOONSHOT)]
-    for key, label in (("gradient", "tuned-slsqp"), ("baseline", "tuned-nelder-mead")):
-        if key in tuned:
-            cases.append((label, Gains.from_dict(tuned[key]["gains"])))
-    done = {(r["case"], r["condition"]) for r in read_rows(csv_path)}
-    reports = {}
+def study_rows(store: RowStore, cases, quick: bool) -> list[dict]:
+    """The CSV cells of every (case, condition), computed or taken from ``store``, in case order."""
+    rows = []
     for case, gains in cases:
         for cond in (1, 2):
-            if (case, str(cond)) in done:
+            key = digest("row", case, cond, gains.to_dict(), length=24)
+            row = store.get(key)
+            if row is not None:
                 log(f"skip {case} condition {cond} (done)")
-                continue
-            log(f"{case}, condition {cond}")
-            row = study_row(case, gains, cond, args.quick)
-            reports[(case, cond)] = row.pop("_report")
-            append_row(csv_path, row, FIELDS)
-    rows = read_rows(csv_path)
-    p_path = out / "gain_study_pareto.csv"
-    if not p_path.exists():
-        prow = pareto_rows(args.quick)
-        for p in prow:
-            append_row(p_path, p, list(prow[0]))
-    pareto = read_rows(p_path)
-    # the series for the V plot (cheap: one run and check)
-    from casmm.lyapunov import (ConfigurationRegion, bound_curves_sampled, default_s_grid, initial_z,
-                                reference_run, trajectory_check)
+            else:
+                log(f"{case}, condition {cond}")
+                row = store.add({"key": key, "cells": csv_cells(study_row(case, gains, cond, quick), FIELDS)})
+            rows.append(row["cells"])
+    return rows
 
+
+def stored_pareto_rows(store: RowStore, quick: bool) -> tuple[list[dict], list]:
+    """The Pareto rows (cells) and their columns, computed or taken from ``store``."""
+    row = store.get("pareto")
+    if row is None:
+        prow = pareto_rows(quick)
+        fields = list(prow[0])
+        row = store.add({"key": "pareto", "fields": fields, "cells": [csv_cells(p, fields) for p in prow]})
+    return row["cells"], row["fields"]
+
+
+def v_series() -> dict:
+    """V along the paper gains' condition-1 run and its (38) envelope, for the plot (cheap: one run and check)."""
     sc = Scenario.paper(1)
     g = Gains.paper()
     run = reference_run(g, sc)
     reg = ConfigurationRegion.from_result(run, scenario=sc)
     z0n = float(np.linalg.norm(initial_z(g, sc)))
     cur = bound_curves_sampled(g, sc, reg, default_s_grid([z0n]), n=1500, seed=SEED)
-    chk = trajectory_check(run, g, sc, cur)
-    reports[("paper", 1)] = {"series": chk.series}
-    plot(out, rows, pareto, reports)
+    return trajectory_check(run, g, sc, cur).series
+
+
+def answers(rows: list[dict]) -> list[str]:
+    """The study's answers, from the rows of the paper's gains and the moonshot candidate."""
     paper1 = next(r for r in rows if r["case"] == "paper" and str(r["condition"]) == "1")
     moon = next((r for r in rows if r["case"] == "moonshot-candidate" and str(r["condition"]) == "1"), None)
     k_lift = k_required_29((1, 1, 1), (3, 3, 3), float(moon["rho_z0"])) if moon else float("nan")
-    answers = [
+    return [
         f"Table 5 gains satisfy (29): {paper1['condition29']} (sigma = {fmt(paper1['sigma'])} < 0: alpha1_min = "
         "0.036 and alpha2_min = 0.0056 are below 1/2, so no k works: k_required_29 = inf).",
         f"rho(||z(t0)|| = {fmt(paper1['norm_z0'])}) = {fmt(paper1['rho_z0'])} ({paper1['rho_method']}, a lower "
@@ -349,7 +331,34 @@ def main(argv=None) -> int:
         f"Paper gains, condition 1: simulated lim sup |u_d - u| = {fmt(paper1['limsup_u_err'])} m; no certificate "
         "is valid, so there is no eps3 to compare with.",
     ]
-    write_md(out, rows, pareto, tuned, {"answers": answers})
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results")
+    ap.add_argument("--quick", action="store_true", help="fewer samples, shorter searches (smoke test)")
+    ap.add_argument("--fresh", action="store_true", help=f"discard the stored rows ({ROWS_FILE}) and start over")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = source_digest(ROOT, STAMP_SOURCES, salt="quick" if args.quick else "full")
+    store = RowStore(out / ROWS_FILE, stamp=stamp, fresh=args.fresh)
+    if store.discarded:
+        log(f"source changed since the stored rows were computed: recomputing ({store.discarded} rows discarded)")
+    tuned = tuned_gains(store, args.quick)
+    write_tuned_gains(out, tuned)
+    cases = [("paper", Gains.paper()), ("moonshot-candidate", MOONSHOT)]
+    for key, label in (("gradient", "tuned-slsqp"), ("baseline", "tuned-nelder-mead")):
+        if key in tuned:
+            cases.append((label, Gains.from_dict(tuned[key]["gains"])))
+    csv_path = out / "gain_study.csv"
+    rows = study_rows(store, cases, args.quick)
+    atomic_write_text(csv_path, csv_text(rows, FIELDS))
+    p_path = out / "gain_study_pareto.csv"
+    pareto, p_fields = stored_pareto_rows(store, args.quick)
+    atomic_write_text(p_path, csv_text(pareto, p_fields))
+    plot(out, rows, pareto, {("paper", 1): {"series": v_series()}})
+    write_md(out, rows, pareto, tuned, {"answers": answers(rows)})
     log(f"wrote {out / 'gain_study.md'}, {csv_path}, {p_path}, {out / 'gain_study.png'}")
     return 0
 

@@ -1,42 +1,17 @@
-"""The Lyapunov layer: the derivation of (18)-(19) against the simulator, the constants, (29), (28)."""
+"""Bound constants: (29) and k_required_29 by hand, (28) on the toy, the sampled and optimized curves."""
 
 import math
 
 import numpy as np
 import pytest
 
-from casmm.lyapunov import (ConfigurationRegion, bound_curves_optimized, bound_curves_sampled, condition29,
-                            default_s_grid, error_model, initial_z, k_required_29, reference_run, sigma,
-                            trajectory_check, u_error_gain, ultimate_bounds, _gp)
 from casmm.control.gains import Gains
-from casmm.scenario import Scenario
+from casmm.theory import (bound_curves_optimized, condition29, k_required_29, sigma, u_error_gain,
+                          ultimate_bounds)
 from tests.helpers import SEED
-from tests.toys import DoubleIntegrator, toy_rho
+from tests.theory.toys import DoubleIntegrator, toy_rho
 
 
-@pytest.fixture(scope="module")
-def paper_run():
-    sc = Scenario.paper(1)
-    g = Gains.paper()
-    run = reference_run(g, sc)
-    region = ConfigurationRegion.from_result(run, scenario=sc)
-    return sc, g, run, region
-
-
-@pytest.fixture(scope="module")
-def curves(paper_run):
-    sc, g, run, region = paper_run
-    z0n = float(np.linalg.norm(initial_z(g, sc)))
-    return bound_curves_sampled(g, sc, region, default_s_grid([z0n])[::2], n=1500, seed=SEED)
-
-
-@pytest.fixture(scope="module")
-def check(paper_run, curves):
-    sc, g, run, region = paper_run
-    return trajectory_check(run, g, sc, curves)
-
-
-# ---------------------------------------------------------------- condition (29), hand-made cases
 def test_condition29_known_cases():
     g = Gains(k=(40, 40, 40), alpha1=(1, 1, 1), alpha2=(1, 1, 1), K_lambda=(1,))
     # sigma = min(1/2, 1/2, 20) = 1/2; rhs = 2 * 3^2 / (1/2) = 36 <= 40
@@ -68,7 +43,6 @@ def test_paper_gains_fail_29_because_sigma_is_negative():
     assert not condition29(g, 1.0)["satisfied"]
 
 
-# ---------------------------------------------------------------- (28) by hand on the toy
 def test_ultimate_bounds_by_hand_on_the_double_integrator():
     toy = DoubleIntegrator(m=2.0, D=0.5)
     g = Gains(k=(400, 400, 400), alpha1=(1, 1, 1), alpha2=(2, 2, 2), K_lambda=(1,))
@@ -101,70 +75,6 @@ def test_toy_rho_is_the_norm_of_its_linear_Ntil():
     assert ratio.max() >= 0.8 * toy_rho(g, 1.5)
 
 
-# ---------------------------------------------------------------- the derivation against the simulator
-def test_error_state_round_trip(paper_run):
-    """z from the controller's own robust_error_signals, inverted by the error model, gives back u and u'."""
-    from casmm.model import reduced_functions
-
-    sc, g, run, region = paper_run
-    em = error_model(sc)
-    gv, p, scales = _gp(g, None, sc)
-    red = reduced_functions(sc.surface)
-    for i in (0, 1500, 5000, 11000):
-        z = np.asarray(em.z_of_state(run.t[i], run.q[i], run.nu[i], run.e0[i], gv, p)).ravel()
-        out = em.parts(run.t[i], z, run.q[i], gv, p, scales)
-        u = np.asarray(red.u(run.q[i], p)).ravel()
-        ud = np.asarray(red.udot(run.q[i], run.nu[i], p)).ravel()
-        assert np.allclose(np.asarray(out[4]).ravel(), u, atol=1e-13)      # u_target = u_d - e0'
-        assert np.allclose(np.asarray(out[5]).ravel(), ud, atol=1e-12)     # u' = u_d' - e0''
-
-
-def test_Ntil_vanishes_at_z_zero_for_every_configuration(paper_run):
-    sc, g, run, region = paper_run
-    em = error_model(sc)
-    gv, p, scales = _gp(g, None, sc)
-    rng = np.random.default_rng(SEED)
-    t = rng.uniform(0, 12, 50)
-    q = region.sample(t, rng)
-    out = em.parts.map(50)(t[None, :], np.zeros((9, 50)), q, gv, p, scales)
-    Nd = np.linalg.norm(np.asarray(out[1]), axis=0)
-    # exact cancellation up to round-off of O(|N_d|) terms
-    assert np.abs(np.asarray(out[0])).max() <= 1e-12 * max(1.0, Nd.max())
-
-
-def test_Vdot_identity_matches_the_simulator_rhs(check):
-    """V' from the derived identity (18) equals V' through ClosedLoop.rhs, in free motion and in contact."""
-    s = check.summary
-    scale = s["Vdot_identity_residual"]["max_abs_Vdot"]
-    # residual ~ 1e-11 at |V'| ~ 1e4: round-off of the Jacobian-vector products (relative 1e-12 is
-    # 100x the machine epsilon times the ~10 accumulated terms)
-    assert s["Vdot_identity_residual"]["free_max"] <= 1e-12 * scale
-    assert s["Vdot_identity_residual"]["contact_max"] <= 1e-12 * scale
-
-
-def test_cross_term_vanishes_off_contact_not_in_contact(check):
-    ct = check.summary["cross_term"]
-    assert ct["free_max_abs"] == 0.0
-    assert ct["contact_max_abs"] > 1e-4          # measured 5e-3: (33)-(36) does not hold in contact
-    # lambda_c - lambda_h = (1 + K) e_lambda equals (M u'' + h)_3 - k_3 r_3 (docs/theory.md)
-    z = ct["lambda_c_minus_lambda_h_check"]
-    assert z["max_abs_predicted_minus_simulated"] <= 1e-9 * max(1.0, z["max_abs_lambda_c_minus_lambda_h"])
-
-
-def test_cross_term_known_answer_on_the_toy_wall():
-    toy = DoubleIntegrator(m=1.0, D=0.3, with_wall=True, T=5.0, t_on=1.0, t_off=4.0, u0=(0.05, -0.05, 0.05))
-    g = Gains(k=(60, 60, 60), alpha1=(1, 1, 1), alpha2=(2, 2, 2), K_lambda=(100,))
-    sim = toy.simulate(g)
-    c = sim["contact"]
-    r3 = sim["z"][:, 8]
-    d3 = toy.disturbance(sim["t"])[2]
-    expected = g.k[2] * r3 ** 2 - r3 * d3
-    assert np.all(sim["cross"][~c] == 0.0)
-    assert np.allclose(sim["cross"][c], expected[c], rtol=1e-10, atol=1e-14)
-    assert np.abs(sim["cross"][c]).max() > 0     # e0_3 from the approach makes r_3 != 0 in contact
-
-
-# ---------------------------------------------------------------- the estimates
 def test_bound_curves_are_monotone_in_s(curves):
     for name in ("rho", "rho_nl", "Nd", "w", "m_hi"):
         assert np.all(np.diff(curves.values[name]) >= 0), name
@@ -187,10 +97,3 @@ def test_rho_is_huge_and_rho_at_least_the_linear_part(curves):
     assert np.all(curves.values["rho"] >= curves.lin_norm)
     lam1, lam2 = curves.lambdas(0.01)
     assert 0 < lam1 <= 0.5 <= lam2
-
-
-def test_region_contains_the_run_and_the_desired_path(paper_run):
-    sc, g, run, region = paper_run
-    assert region.inside(run.q.T, run.t).all()
-    lo, hi = region.theta2_range
-    assert lo <= run.q[:, 4].min() and run.q[:, 4].max() <= hi

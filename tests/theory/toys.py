@@ -16,9 +16,9 @@ form:
 ``lambda_c - lambda_h = (1 + K) e_lambda = d_3 - k_3 r_3``, so the term the paper drops is
 ``r'(A_aT)'(lambda_c - lambda_h) = k_3 r_3^2 - r_3 d_3``.
 
-``ToyProblem`` implements the synthesis problem contract of :mod:`casmm.synthesis`
+``DoubleIntegrator`` implements the synthesis problem contract of :mod:`casmm.theory.synthesis`
 (``evaluate``, ``certify``, ``rho_at_z0``, ``tau0``, ``describe``) and the sampler/dynamics
-contract of :func:`casmm.certificate.decrease_check` (``horizon``, ``complete``, ``dynamics``).
+contract of :func:`casmm.theory.certificates.decrease_check` (``horizon``, ``complete``, ``dynamics``).
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from casmm.certificate import certificate_analytic, certificate_sdp, _invalid
-from casmm.lyapunov import BoundCurves
 from casmm.control.gains import Gains
+from casmm.loop import RK4_REAL_LIMIT, rk4_stability_factor
+from casmm.theory import BoundCurves, Certificate, certificate_analytic, certificate_sdp
 
 
 def toy_rho(gains: Gains, m: float) -> float:
@@ -86,7 +86,7 @@ class DoubleIntegrator:
             return certificate_analytic(gains, c, z0, self.V0(gains))
         if name == "sdp":
             return certificate_sdp(gains, c, z0, self.m * np.eye(3))
-        return _invalid(name, "the toy implements the analytic and sdp certificates only")
+        return Certificate.invalid(name, "the toy implements the analytic and sdp certificates only")
 
     def rho_at_z0(self, gains: Gains) -> float:
         return toy_rho(gains, self.m)
@@ -184,8 +184,6 @@ class DoubleIntegrator:
         return float(np.abs(np.asarray(gains.k) * self.z0(gains)[6:]).max())
 
     def evaluate(self, gains: Gains) -> dict:
-        from casmm.simulate import RK4_REAL_LIMIT, rk4_stability_factor
-
         ev = np.linalg.eigvals(self.closed_loop_matrix(gains))
         fac = rk4_stability_factor(ev[ev.real < 0] * self.dt)
         if fac.size and fac.max() > 1 + 1e-6:
