@@ -1,3 +1,6 @@
+"""``python -m casmm``: the command line (:mod:`casmm.cli`)."""
+
 from casmm.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from casmm.cli import main
-from casmm.metrics import METRIC_KEYS
+from casmm.loop import METRIC_KEYS
 
 
 def test_report_prints_readings_and_tip(capsys):
@@ -81,3 +81,43 @@ class _nullcontext:
 
     def __exit__(self, *a):
         return False
+
+
+def test_commands_are_listed_in_help_order():
+    from casmm.cli import COMMANDS, build_parser
+
+    names = [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+    assert names == ["report", "reproduce", "simulate", "engine", "export", "verify", "tune", "bench"]
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == names
+
+
+@pytest.mark.parametrize("error", ["ConfigError", "DivergenceError", "CompileError", "CliError"])
+def test_any_casmm_error_is_one_line_exit_2(error, monkeypatch, capsys):
+    import casmm.commands.report as report_cmd
+    import casmm.errors
+
+    def fail(args):
+        raise getattr(casmm.errors, error)(f"{error}: what went wrong\nsecond line")
+
+    monkeypatch.setattr(report_cmd, "_run", fail)
+    assert main(["report"]) == 2
+    assert capsys.readouterr().err == f"casmm report: error: {error}: what went wrong\n"
+
+
+def test_verify_rejects_a_gains_file_of_another_controller(tmp_path, capsys):
+    f = tmp_path / "mb.json"
+    f.write_text(json.dumps({"controller": "model-based", "gains": {"K_p": 1, "K_v": 2, "K_f": 1}}))
+    assert main(["verify", "--gains", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "written for controller 'model-based', not 'robust'" in err
+
+
+@pytest.mark.parametrize("argv", [["verify", "--gains", "/nonexistent/g.json"],
+                                  ["tune", "--start", "/nonexistent/g.json", "--out", "OUT"],
+                                  ["export", "--gains", "/nonexistent/g.json", "--out", "OUT"]])
+def test_every_gains_option_reads_through_the_one_reader(argv, tmp_path, capsys):
+    argv = [str(tmp_path / "o.json") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"casmm {argv[0]}: error: gains file /nonexistent/g.json: not found\n"

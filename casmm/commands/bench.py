@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-ORDER = 90
+from casmm.commands._common import out_dir
+from casmm.errors import CliError
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm bench`` on the sub-command parsers ``sub``."""
     p = sub.add_parser("bench", help="measure simulation speed per backend, write results/benchmarks.md")
     p.add_argument("--out", default="results", help="output folder (default: results)")
     p.add_argument("--repeats", type=int, default=5, help="timed repetitions per measurement (median)")
@@ -13,11 +15,10 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
-    from casmm.bench import write_benchmarks
-    from casmm.cli import out_dir
+    from casmm.report.bench import write_benchmarks
 
     if args.repeats < 1:
-        raise ValueError(f"--repeats: expected an integer >= 1, got {args.repeats}")
+        raise CliError(f"--repeats: expected an integer >= 1, got {args.repeats}")
     path = write_benchmarks(out_dir(args.out), args.repeats)
     print(path.read_text())
     return 0

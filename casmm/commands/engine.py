@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-ORDER = 25
+from casmm.commands._common import (add_condition_option, add_gains_option, gains_from_option, print_metrics,
+                                    scenario_for_condition)
+from casmm.errors import CliError, EngineDiverged
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm engine`` on the sub-command parsers ``sub``."""
     p = sub.add_parser(
         "engine", help="run the controller against the MuJoCo rolling scene and print its metrics",
         description="Close the loop around the independent MuJoCo scene (wheels rolling on a floor by "
@@ -16,10 +19,8 @@ def add_parser(sub) -> None:
                    help="torque: the controller's torque applied at the joints; cascade: the paper's Section 5 "
                         "structure (model velocity command, acceleration limits, wheel velocity PID, arm "
                         "position PID with a 20 rad/s velocity limit)")
-    p.add_argument("--gains", metavar="FILE", default=None,
-                   help="JSON gains file of the robust controller (as written by Gains.to_file); default Table 5")
-    p.add_argument("--condition", default="1", choices=["0", "1", "2"],
-                   help="test condition: 1 = 0.5x, 2 = 8x the Section 4 disturbance; 0 = none")
+    add_gains_option(p, "JSON gains file of the robust controller (as written by Gains.to_file); default Table 5")
+    add_condition_option(p, "test condition: 1 = 0.5x, 2 = 8x the Section 4 disturbance; 0 = none")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (default: the scenario's 12 s)")
     p.add_argument("--force-measurement", default="algebraic", choices=["algebraic", "delayed"],
@@ -38,8 +39,6 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
-    from casmm.cli import CliError, print_metrics
-
     try:
         import mujoco  # noqa: F401  (optional dependency: fail with one line, not a traceback)
     except ImportError:
@@ -47,17 +46,16 @@ def _run(args) -> int:
                        "(or `make test`, which installs the test extra)") from None
     from dataclasses import replace
 
-    from casmm.control import load_gains, make_controller
-    from casmm.engine.loop import ENGINE_METRIC_KEYS, EngineDiverged, EngineLoop, EngineOptions
-    from casmm.metrics import METRIC_KEYS
-    from casmm.scenario import Scenario
+    from casmm.control import make_controller
+    from casmm.engine.loop import ENGINE_METRIC_KEYS, EngineLoop, EngineOptions
+    from casmm.loop import METRIC_KEYS
 
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration: expected a number of seconds > 0, got {args.duration}")
     if args.control_rate <= 0 or args.control_rate % 1000:
         raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
-    gains = load_gains(args.gains, "robust") if args.gains else None
-    scenario = Scenario.nominal() if args.condition == "0" else Scenario.paper(int(args.condition))
+    gains, _ = gains_from_option(args.gains, "robust")
+    scenario = scenario_for_condition(args.condition)
     opts = EngineOptions(mode=args.mode, force_measurement=args.force_measurement,
                          control_substeps=args.control_rate // 1000, seed=args.seed)
     if args.noise is not None:

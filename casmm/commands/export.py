@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
-ORDER = 40
+from casmm.commands._common import (add_condition_option, add_gains_option, gains_from_option, out_dir,
+                                    scenario_for_condition)
+from casmm.errors import CliError
+from casmm.modes import CONTROLLER_NAMES, PLANTS
 
 
 def _positive_int(text: str) -> int:
-    import argparse
-
     try:
         n = int(text)
     except ValueError:
@@ -20,6 +22,7 @@ def _positive_int(text: str) -> int:
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm export`` on the sub-command parsers ``sub``."""
     p = sub.add_parser(
         "export", help="generate C for the controller, the plant and the closed loop (with harness)",
         description="Write a self-contained C folder: CasADi-generated controller step, plant step and "
@@ -29,13 +32,12 @@ def add_parser(sub) -> None:
                     "leaves nothing behind. See docs/export.md.")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="destination folder (e.g. build/export); an earlier export there is replaced")
-    p.add_argument("--controller", default="robust", choices=["robust", "model-based"],
+    p.add_argument("--controller", default="robust", choices=list(CONTROLLER_NAMES),
                    help="robust: the paper's eqs. (15)-(25); model-based: the computed-torque comparison law")
-    p.add_argument("--gains", metavar="FILE", default=None,
-                   help="JSON gains file (as written by Gains.to_file or `casmm tune`); default Table 5 (robust) "
+    add_gains_option(p, "JSON gains file (as written by Gains.to_file or `casmm tune`); default Table 5 (robust) "
                         "or docs/control.md defaults (model-based)")
-    p.add_argument("--plant", default="task", choices=["task", "joint"],
-                   help="plant fidelity of the plant step and closed loop (see casmm.plant)")
+    p.add_argument("--plant", default="task", choices=list(PLANTS),
+                   help="plant fidelity of the plant step and closed loop (see casmm.loop.plant)")
     p.add_argument("--steps", type=_positive_int, default=None, metavar="N",
                    help="samples of the Python reference closed loop written to DIR/data (default: the whole "
                         "12 s scenario, 12000)")
@@ -45,20 +47,16 @@ def add_parser(sub) -> None:
                         "(results/embedded_study.md)")
     p.add_argument("--substeps", type=_positive_int, default=1, metavar="N",
                    help="plant RK4 sub-steps per control sample (default 1)")
-    p.add_argument("--condition", default="1", choices=["0", "1", "2"],
-                   help="scenario: 1 = 0.5x, 2 = 8x the Section 4 disturbance, 0 = none (default 1)")
+    add_condition_option(p, "scenario: 1 = 0.5x, 2 = 8x the Section 4 disturbance, 0 = none (default 1)")
     p.add_argument("--build", action="store_true",
                    help="also run make in the folder before publishing it (fails on any compiler warning)")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
-    from casmm.cli import CliError, out_dir
-    from casmm.codegen import ExportError, export
-    from casmm.control import load_gains
-    from casmm.scenario import Scenario
+    from casmm.export import export
 
-    gains = load_gains(args.gains, args.controller) if args.gains else None  # ValueError: one line
+    gains, _ = gains_from_option(args.gains, args.controller)
     out = Path(args.out)
     parent = out.parent if str(out.parent) else Path(".")
     try:
@@ -66,14 +64,17 @@ def _run(args) -> int:
     except CliError as exc:
         reason = str(exc).split("not writable", 1)[-1].strip() or "(not writable)"
         raise CliError(f"--out {args.out}: folder is not writable {reason}") from None
-    scenario = Scenario.nominal() if args.condition == "0" else Scenario.paper(int(args.condition))
-    try:
-        if not (args.rate > 0 and args.rate < 1e7):
-            raise ExportError(f"--rate: expected a rate in Hz > 0, got {args.rate:g}")
-        res = export(out, controller=args.controller, gains=gains, plant=args.plant, steps=args.steps,
-                     scenario=scenario, dt=1.0 / args.rate, substeps=args.substeps, build=args.build)
-    except ExportError as exc:
-        raise CliError(str(exc)) from None
+    scenario = scenario_for_condition(args.condition)
+    if not (args.rate > 0 and args.rate < 1e7):
+        raise CliError(f"--rate: expected a rate in Hz > 0, got {args.rate:g}")
+    # an ExportError (a CasmmError) reaches casmm.cli.main, which prints its first line
+    res = export(out, controller=args.controller, gains=gains, plant=args.plant, steps=args.steps,
+                 scenario=scenario, dt=1.0 / args.rate, substeps=args.substeps, build=args.build)
+    _print_summary(res)
+    return 0
+
+
+def _print_summary(res) -> None:
     m = res.manifest
     ref = m["closed_loop"]["reference_metrics_python"] or {}
     print(f"wrote {res.path} ({m['controller']['name']} controller, {m['plant']['fidelity']} plant, "
@@ -86,4 +87,3 @@ def _run(args) -> int:
         print("reference closed loop (Python): " + ", ".join(f"{k}={ref[k]:.4g}" for k in
                                                              ("rmse_x", "rmse_y", "rmse_z", "rmse_f")))
     print(f"next: make -C {res.path} && make -C {res.path} check")
-    return 0

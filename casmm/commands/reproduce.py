@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-ORDER = 15
+from casmm.commands._common import out_dir
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm reproduce`` on the sub-command parsers ``sub``."""
     p = sub.add_parser("reproduce", help="regenerate the paper's Section 4 study into results/ (the main job)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
     p.add_argument("--backend", default=None, choices=["vm", "compiled"],
@@ -14,8 +15,7 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
-    from casmm.cli import out_dir
-    from casmm.reproduce import reproduce
+    from casmm.report.reproduce import reproduce
 
     reproduce(out_dir(args.out), backend=args.backend)
     return 0

@@ -1,4 +1,4 @@
-"""``casmm tune``: bound-driven or simulation-driven gain synthesis (:mod:`casmm.synthesis`); writes a gains
+"""``casmm tune``: bound-driven or simulation-driven gain synthesis (:mod:`casmm.theory.synthesis`); writes a gains
 file that ``casmm simulate --gains FILE`` and ``casmm verify --gains FILE`` accept."""
 
 from __future__ import annotations
@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-ORDER = 45
+from casmm.commands._common import gains_from_option, out_dir, progress_printer
+from casmm.errors import CliError
 
 
 def _out_file(path: str) -> Path:
-    from casmm.cli import CliError, out_dir
-
+    """The gains file ``--out`` names, its folder created and checked writable."""
     p = Path(path)
     if p.is_dir():
         raise CliError(f"--out {path}: is a folder, expected a file name for the gains JSON")
@@ -21,14 +21,10 @@ def _out_file(path: str) -> Path:
 
 
 def _run(args) -> int:
-    from casmm.cli import CliError
-    from casmm.commands.verify import load_gains
-    from casmm.synthesis import OBJECTIVES, RobotProblem, tune_bound, tune_tracking
+    from casmm.theory import CERTIFICATES, OBJECTIVES, RobotProblem, tune_bound, tune_tracking
 
     if args.objective not in OBJECTIVES:
         raise CliError(f"--objective: expected one of {', '.join(OBJECTIVES)}, got {args.objective!r}")
-    from casmm.certificate import CERTIFICATES
-
     if args.certificate is not None and args.certificate not in CERTIFICATES:
         raise CliError(f"--certificate: unknown certificate {args.certificate!r}; expected one of "
                        f"{', '.join(CERTIFICATES)}")
@@ -37,8 +33,8 @@ def _run(args) -> int:
     if args.max_peak_torque is not None and not args.max_peak_torque > 0:
         raise CliError(f"--max-peak-torque: expected a positive number of N m, got {args.max_peak_torque}")
     out_path = _out_file(args.out)
-    x0, _ = load_gains(args.start)
-    progress = (lambda msg: print(f"casmm tune: {msg}", file=sys.stderr, flush=True)) if not args.quiet else None
+    x0, _ = gains_from_option(args.start, "robust")
+    progress = progress_printer("tune", args.quiet)
     problem = RobotProblem(switch_integrator=False)
     if args.objective == "bound":
         res = tune_bound(problem, args.certificate or "analytic", max_peak_torque=args.max_peak_torque,
@@ -71,6 +67,7 @@ def _run(args) -> int:
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm tune`` on the sub-command parsers ``sub``."""
     p = sub.add_parser("tune", help="synthesise gains (bound-driven or simulation-driven) and write a gains file")
     p.add_argument("--objective", default="tracking", help="bound (minimise a certificate's eps3) or tracking "
                                                            "(weighted RMSE/TV/TEC with exact gradients)")

@@ -1,39 +1,17 @@
 """``casmm verify``: the numbers Theorem 1 is made of for a gain set, three certificates, and the check
-of the theory against simulation (:func:`casmm.certificate.verify`)."""
+of the theory against simulation (:func:`casmm.theory.verify`)."""
 
 from __future__ import annotations
 
 import json
-import sys
 
-ORDER = 40
-
-
-def load_gains(spec: str):
-    """``paper`` or a gains file written by :meth:`casmm.control.gains.Gains.to_file` (one-line errors)."""
-    from casmm.cli import CliError
-    from casmm.control.gains import Gains
-
-    if spec == "paper":
-        return Gains.paper(), {"source": "paper (Table 5)"}
-    try:
-        gains = Gains.from_file(spec)
-    except ValueError as exc:
-        raise CliError(str(exc).splitlines()[0]) from None
-    except IsADirectoryError:
-        raise CliError(f"gains file {spec}: is a folder, expected a JSON file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CliError(f"gains file {spec}: cannot be read ({exc.__class__.__name__})") from None
-    try:
-        prov = {k: v for k, v in json.loads(open(spec).read()).items() if k != "gains"}
-    except (ValueError, AttributeError, OSError):
-        prov = {}
-    return gains, {"source": spec, **prov}
+from casmm.commands._common import add_gains_option, gains_from_option, progress_printer
+from casmm.errors import CliError
 
 
 def parse_certificates(text: str) -> list[str]:
-    from casmm.certificate import CERTIFICATES
-    from casmm.cli import CliError
+    """The certificate names of a ``--certificates`` value (comma-separated), checked against the registry."""
+    from casmm.theory import CERTIFICATES
 
     names = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in CERTIFICATES]
@@ -73,17 +51,16 @@ def _summary(out: dict) -> str:
 
 
 def _run(args) -> int:
-    from casmm.certificate import verify
-    from casmm.cli import CliError
-    from casmm.scenario import Scenario
-    from casmm.simulate import SimOptions
-
-    gains, prov = load_gains(args.gains)
+    gains, prov = gains_from_option(args.gains, "robust")  # a file for another controller: one-line error
     certs = parse_certificates(args.certificates)
     if args.samples < 100:
         raise CliError(f"--samples: expected at least 100, got {args.samples}")
+    from casmm.loop import SimOptions
+    from casmm.scenario import Scenario
+    from casmm.theory import verify
+
     scenario = Scenario.preset(args.scenario)
-    progress = (lambda msg: print(f"casmm verify: {msg}", file=sys.stderr, flush=True)) if not args.quiet else None
+    progress = progress_printer("verify", args.quiet)
     out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
                  seed=args.seed, options=SimOptions(substeps=args.substeps), progress=progress)
     out["gains_provenance"] = prov
@@ -96,9 +73,11 @@ def _run(args) -> int:
 
 
 def add_parser(sub) -> None:
+    """Register ``casmm verify`` on the sub-command parsers ``sub``."""
     p = sub.add_parser("verify", help="Lyapunov constants, condition (29), certificates and the check against "
                                       "simulation for a gain set")
-    p.add_argument("--gains", default="paper", help="'paper' (Table 5) or a gains JSON file (Gains.to_file)")
+    add_gains_option(p, "'paper' (Table 5) or a gains JSON file (Gains.to_file) of the robust controller",
+                     default="paper")
     p.add_argument("--scenario", default="paper-1", choices=["paper-1", "paper-2", "nominal"])
     p.add_argument("--certificates", default="analytic,sdp,linear-exact",
                    help="comma-separated subset of analytic, sdp, linear-exact")

@@ -7,7 +7,7 @@ import pytest
 from casmm.control import ModelBasedController, ModelBasedGains, RobustController, load_gains, make_controller
 from casmm.control.gains import Gains
 from casmm.scenario import Scenario
-from casmm.simulate import ClosedLoop, SimOptions
+from casmm.loop import ClosedLoop
 
 
 @pytest.fixture(scope="module")

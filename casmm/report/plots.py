@@ -1,7 +1,12 @@
-"""Figures in the style of the paper's Figures 3-6 (matplotlib, no display needed)."""
+"""Figures in the style of the paper's Figures 3-6 (matplotlib, no display needed).
+
+:func:`save_figure` is the one way a figure reaches disk: rendered in memory and written
+atomically (:func:`casmm.store.atomic_write_bytes`), so a killed run never leaves half a PNG.
+"""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -10,9 +15,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig_tracking", "fig_constraints", "fig_inputs", "fig_left_wheel", "save_paper_figures"]
+from casmm.store import atomic_write_bytes  # noqa: E402
+
+__all__ = ["fig_tracking", "fig_constraints", "fig_inputs", "fig_left_wheel", "save_paper_figures", "save_figure"]
 
 _AXES = (("X^w", 2), ("Y^w", 0), ("Z^w", 1))  # world axis label, index in X_T = (y, z, x)
+
+
+def _finish(fig, bottom_row, title: str):
+    """Time axis label on the bottom row, the title, a tight layout."""
+    for a in bottom_row:
+        a.set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
 
 
 def fig_tracking(res, title="Robust controller"):
@@ -29,11 +45,7 @@ def fig_tracking(res, title="Robust controller"):
     for a in ax.flat:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    for a in ax[1]:
-        a.set_xlabel("t (s)")
-    fig.suptitle(f"{title}: position and force tracking (cf. paper Fig. 3)")
-    fig.tight_layout()
-    return fig
+    return _finish(fig, ax[1], f"{title}: position and force tracking (cf. paper Fig. 3)")
 
 
 def fig_constraints(res, title="Robust controller"):
@@ -62,11 +74,7 @@ def fig_inputs(res, title="Robust controller"):
         a.plot(res.t, res.tau[:, i], "C0", lw=0.9)
         a.set_ylabel(f"{n} (N m)")
         a.grid(alpha=0.3)
-    for a in ax[1]:
-        a.set_xlabel("t (s)")
-    fig.suptitle(f"{title}: control inputs (cf. paper Fig. 5)")
-    fig.tight_layout()
-    return fig
+    return _finish(fig, ax[1], f"{title}: control inputs (cf. paper Fig. 5)")
 
 
 def fig_left_wheel(runs: dict):
@@ -95,9 +103,25 @@ def save_paper_figures(runs: dict, out) -> list[Path]:
             "fig4_constraints.png": fig_constraints(res, "Robust controller, condition 1"),
             "fig5_inputs.png": fig_inputs(res, "Robust controller, condition 1"),
             "fig6_left_wheel.png": fig_left_wheel(runs)}
-    paths = []
-    for name, fig in figs.items():
-        fig.savefig(out / name, dpi=110)
+    return [save_figure(fig, out / name, dpi=110) for name, fig in figs.items()]
+
+
+def save_figure(fig, path, **savefig_kwargs) -> Path:
+    """Render ``fig`` in memory, write it to ``path`` atomically and close it.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        Destination; its suffix (``.png``, ``.pdf``, ...) chooses the format.
+    **savefig_kwargs
+        Passed to :meth:`~matplotlib.figure.Figure.savefig` (e.g. ``dpi``).
+    """
+    path = Path(path)
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+    finally:
         plt.close(fig)
-        paths.append(out / name)
-    return paths
+    return atomic_write_bytes(path, buf.getvalue())

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from casmm.store import atomic_write_text
+
 __all__ = ["bench_simulation", "bench_tracking_gradient", "write_benchmarks"]
 
 
@@ -36,7 +38,7 @@ def bench_simulation(repeats: int = 5, log=print) -> dict:
     from casmm.compiled import compile_function, compiler_available
     from casmm.control import RobustController
     from casmm.scenario import Scenario
-    from casmm.simulate import ClosedLoop
+    from casmm.loop import ClosedLoop
 
     t0 = time.perf_counter()
     loop = ClosedLoop(RobustController(), Scenario.paper(1))
@@ -75,17 +77,16 @@ def bench_simulation(repeats: int = 5, log=print) -> dict:
 
 
 def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
-    """One value + exact gradient of the tracking objective (:func:`casmm.synthesis.tracking_objective`)
+    """One value + exact gradient of the tracking objective (:func:`casmm.theory.tracking_objective`)
     over the 12 s horizon: CasADi VM (the baseline) against the same Function compiled to C.
 
     This is the inner cost of ``casmm tune --objective tracking``; central finite differences in the
     10 log-gains (20 VM simulations) are reported alongside, as the cost the exact gradient avoids.
     """
     from casmm.compiled import compile_function, compiler_available
-    from casmm.lyapunov import closed_loop
     from casmm.control.gains import Gains
     from casmm.scenario import Scenario
-    from casmm.synthesis import gains_to_log, tracking_objective
+    from casmm.theory import closed_loop, gains_to_log, tracking_objective
 
     loop = closed_loop(Scenario.paper(1))
     J = tracking_objective(loop)
@@ -128,7 +129,7 @@ def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
     for name, t in rows:
         lines.append(f"| {name} | {t * 1e3:.1f} ms | {t / r['steps'] * 1e6:.2f} µs | ×{base / t:.1f} |")
     lines += ["", f"Building the symbolic step and horizon Functions: {r['build_s']:.2f} s.",
-              f"Target: compiled ≤ 50 ms for 12 s of simulated time."]
+              "Target: compiled ≤ 50 ms for 12 s of simulated time."]
     if "vm_vs_compiled_max_abs" in r:
         lines.append(f"VM and compiled agree on this run to {r['vm_vs_compiled_max_abs']:.1e} (max abs state "
                      "difference; tests assert ≤ 1e-9).")
@@ -148,6 +149,4 @@ def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
         p = out_dir / extra
         if p.exists():
             lines += ["", p.read_text().strip()]
-    path = out_dir / "benchmarks.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return atomic_write_text(out_dir / "benchmarks.md", "\n".join(lines) + "\n")

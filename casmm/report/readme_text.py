@@ -7,7 +7,7 @@ the text with it.
 
 from __future__ import annotations
 
-from casmm.metrics import PAPER_TABLE6
+from casmm.loop import PAPER_TABLE6
 
 _JOINTS = ("tauL", "tauR", "tau1", "tau2")
 
@@ -18,7 +18,7 @@ def _ratio_range(m, paper, keys):
 
 
 def results_readme(s: dict) -> str:
-    """Markdown for results/README.md from the summary of :func:`casmm.reproduce.reproduce`."""
+    """Markdown for results/README.md from the summary of :func:`casmm.report.reproduce.reproduce`."""
     M, F = s["metrics"], s["fidelity"]
     r1, r2, b1, b2 = M[("robust", 1)], M[("robust", 2)], M[("model-based", 1)], M[("model-based", 2)]
     p1 = PAPER_TABLE6[("robust", 1)]
@@ -85,7 +85,7 @@ def results_readme(s: dict) -> str:
       "exact-model computed-torque law with textbook gains (ω_n = 10 rad/s, critically damped) cannot produce a "
       "half-metre RMS error unless it is unstable or its model is grossly wrong, so the published numbers must "
       "come from a different law or implementation than the one the paper describes. What casmm's simulation "
-      "shows (asserted in tests/test_simulate.py):")
+      "shows (asserted in tests/loop/test_continuous.py):")
     w("")
     w(f"- force: the robust law is ~{b1['rmse_f'] / r1['rmse_f']:.0f}× (condition 1) and "
       f"~{b2['rmse_f'] / r2['rmse_f']:.0f}× (condition 2) better in RMSE_f;")

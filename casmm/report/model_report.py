@@ -1,4 +1,4 @@
-"""Plain-text model report: the paper readings casmm chose and key numbers at q0."""
+"""Plain-text model report (`casmm report`, results/model_report.txt): the paper readings casmm chose and key numbers at q0."""
 
 from __future__ import annotations
 

@@ -1,0 +1,262 @@
+"""``casmm reproduce``: the paper's Section 4 study regenerated into ``results/``.
+
+Runs every configuration through :class:`casmm.loop.ClosedLoop`, writes Table 6 next to the
+published numbers, Figures 3-6, the fidelity/contact comparison, the checks a user should make
+before trusting a run, and results/README.md with the numbers filled in. Each run's arrays are
+kept in a :class:`casmm.store.ArrayCache` under ``build/reproduce-cache``, keyed by a
+:func:`casmm.store.digest` of the horizon Function's expression and its inputs, so an interrupted
+reproduction resumes and a code change that alters the expression re-runs exactly what it
+affects. Every file is written atomically (a killed run leaves the old file or the new one).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from casmm.control import make_controller
+from casmm.loop import METRIC_KEYS, PAPER_TABLE6, ClosedLoop, SimOptions, SimResult
+from casmm.scenario import Scenario, continuity_report, format_continuity_report
+from casmm.store import ArrayCache, atomic_write_text, digest
+
+__all__ = ["reproduce", "run_cached", "run_key", "Case", "TABLE6_KEYS"]
+
+TABLE6_KEYS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec")
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Length of the run key (hex characters of the sha256).
+KEY_LENGTH = 20
+
+
+@dataclass(frozen=True)
+class Case:
+    """One closed-loop configuration of the study."""
+
+    controller: str
+    condition: int
+    plant: str = "task"
+    contact: str = "scheduled"
+    substeps: int = 1
+
+    @property
+    def label(self) -> str:
+        return f"{self.controller}/c{self.condition}/{self.plant}/{self.contact}/rk4x{self.substeps}"
+
+
+def _loop(case: Case) -> ClosedLoop:
+    return ClosedLoop(make_controller(case.controller), Scenario.paper(case.condition),
+                      SimOptions(plant=case.plant, contact=case.contact, substeps=case.substeps))
+
+
+def run_key(loop: ClosedLoop) -> str:
+    """The cache key of ``loop.run()``: digest of the horizon Function's expression and its inputs.
+
+    The horizon's ``serialize()`` text, then every input (sorted by name) as float64 bytes.
+    """
+    inp = loop.inputs()
+    return digest(loop.horizon.serialize(), *(np.asarray(inp[k], dtype=float) for k in sorted(inp)),
+                  length=KEY_LENGTH)
+
+
+def run_cached(loop: ClosedLoop, backend: str, cache_dir: Path) -> SimResult:
+    """Run ``loop`` or load the identical run from ``cache_dir`` (an :class:`~casmm.store.ArrayCache`).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The configured loop.
+    backend : str
+        ``"vm"`` or ``"compiled"``; not part of the key (both backends agree to round-off, and the
+        cached arrays are those of the first run).
+    cache_dir : Path
+        Cache folder (created on the first store).
+    """
+    cache, key = ArrayCache(cache_dir), run_key(loop)
+    hit = cache.get(key)
+    if hit is not None and {"dt", "wall_s", "provenance"} <= set(hit[1]):  # else: an older file layout
+        arrays, meta = hit
+        data = {k[2:]: v for k, v in arrays.items() if k.startswith("d_")}
+        return SimResult(data=data, x=arrays["x"], dt=float(meta["dt"]), provenance=meta["provenance"],
+                         wall_s=float(meta["wall_s"]))
+    res = loop.run(backend)
+    cache.put(key, {"x": res.x, **{f"d_{k}": v for k, v in res.data.items()}},
+              {"dt": res.dt, "wall_s": res.wall_s, "provenance": res.provenance})
+    return res
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "—"
+    a = abs(v)
+    return f"{v:.3g}" if (a >= 1e4 or (a < 1e-3 and a > 0)) else f"{v:.4g}"
+
+
+def _md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _initial_torque(loop: ClosedLoop) -> np.ndarray:
+    """tau at t = 0 from the step Function itself (the first output sample)."""
+    inp = loop.inputs()
+    out = loop.step(inp["x0"], 0.0, inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    return np.asarray(out[2]).ravel()
+
+
+def reproduce(out, backend: str | None = None, log=print, cache_dir=None) -> dict:
+    """Regenerate results/ (see module docstring).
+
+    Parameters
+    ----------
+    out : str or Path
+        Output folder (created).
+    backend : str, optional
+        ``"vm"`` or ``"compiled"``; default compiled when a C compiler is available.
+    log : callable
+        Progress lines.
+    cache_dir : str or Path, optional
+        Run cache (default ``build/reproduce-cache`` of the repository).
+
+    Returns
+    -------
+    dict
+        ``backend``, ``metrics[(controller, condition)]``, ``fidelity[(controller, condition, plant,
+        contact)]`` and ``wall_s``: what results/README.md is written from.
+    """
+    from casmm.compiled import compiler_available
+    from casmm.report.model_report import model_report
+    from casmm.report.plots import save_paper_figures
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(cache_dir) if cache_dir is not None else ROOT / "build" / "reproduce-cache"
+    if backend is None:
+        backend = "compiled" if compiler_available() else "vm"
+    t_start = time.perf_counter()
+    summary = {"backend": backend}
+
+    atomic_write_text(out / "model_report.txt", model_report() + "\n")
+    atomic_write_text(out / "trajectory_continuity.md",
+                      "# Continuity of the published trajectory (Table 3)\n\nGenerated by `casmm reproduce`.\n\n"
+                      + format_continuity_report(continuity_report(Scenario.paper(1).trajectory)) + "\n")
+    runs, metrics = _table6_runs(backend, cache, log)
+    _write_table6(out, metrics, backend)
+    save_paper_figures(runs, out)
+    fid = _fidelity(out, backend, cache, log)
+
+    summary.update(metrics=metrics, fidelity=fid, wall_s=time.perf_counter() - t_start)
+    _write_readme(out, summary)
+    atomic_write_text(out / "summary.json", json.dumps(
+        {"backend": backend, "table6": {f"{c}/{k}": {kk: metrics[(c, k)][kk] for kk in METRIC_KEYS}
+                                        for c, k in metrics}}, indent=2, default=float))
+    log(f"wrote {out}/ in {summary['wall_s']:.1f} s")
+    return summary
+
+
+def _table6_runs(backend: str, cache: Path, log):
+    """The four Table 6 runs (the paper's own setting): ``(runs, metrics)`` by (controller, condition)."""
+    runs, metrics = {}, {}
+    for ctrl in ("robust", "model-based"):
+        for cond in (1, 2):
+            case = Case(ctrl, cond)
+            loop = _loop(case)
+            t0 = time.perf_counter()
+            res = run_cached(loop, backend, cache)
+            runs[(ctrl, cond)] = res
+            metrics[(ctrl, cond)] = m = res.metrics()
+            m["initial_tau"] = _initial_torque(loop).tolist()
+            m["stability"] = loop.stability(res, every=100)
+            log(f"  {case.label:45s} rmse_x={m['rmse_x']:.4f}  ({time.perf_counter() - t0:.1f} s)")
+    return runs, metrics
+
+
+def _write_table6(out: Path, metrics: dict, backend: str) -> None:
+    """table6.csv and table6.md: casmm, the published value and their ratio."""
+    rows_csv = []
+    md_rows = []
+    for (ctrl, cond), m in metrics.items():
+        paper = PAPER_TABLE6[(ctrl, cond)]
+        rows_csv.append({"controller": ctrl, "condition": cond,
+                         **{k: m[k] for k in TABLE6_KEYS}, **{f"paper_{k}": paper[k] for k in TABLE6_KEYS},
+                         **{f"ratio_{k}": m[k] / paper[k] for k in TABLE6_KEYS}})
+        md_rows.append([ctrl, str(cond), "casmm"] + [m[k] for k in TABLE6_KEYS])
+        md_rows.append(["", "", "paper"] + [paper[k] for k in TABLE6_KEYS])
+        md_rows.append(["", "", "ratio"] + [m[k] / paper[k] for k in TABLE6_KEYS])
+    atomic_write_text(out / "table6.csv", _csv_text(rows_csv))
+    header = ["controller", "cond.", "", "RMSE_p X^w (m)", "RMSE_p Y^w", "RMSE_p Z^w", "RMSE_f (N)",
+              "TV τ_L (N m)", "TV τ_R", "TV τ_1", "TV τ_2", "TEC (J)"]
+    atomic_write_text(out / "table6.md",
+                      "# Table 6 reproduced\n\nGenerated by `casmm reproduce` (task plant, scheduled contact, exact "
+                      f"force loop, RK4 at 1 ms, backend `{backend}`). Ratio = casmm / paper.\n\n"
+                      + _md_table(header, md_rows) + "\n")
+
+
+#: fidelity.md: metrics after the five RMSE/TEC columns.
+_FIDELITY_EXTRA = ("max_force_err", "max_theta_contact", "max_penetration_free", "contact_start",
+                   "n_contact_switches", "peak_tau")
+_FIDELITY_HEADER = ["controller", "cond.", "plant", "contact", "RK4 substeps", "RMSE X", "RMSE Y", "RMSE Z",
+                    "RMSE_f", "TEC", "max|e_λ| contact", "max|Θ| contact", "max penetration free",
+                    "contact start (s)", "contact switches", "peak |τ|", "heading range (rad)", "note"]
+
+
+def _fidelity(out: Path, backend: str, cache: Path, log) -> dict:
+    """The 16 fidelity/contact runs into fidelity.md; returns their metrics by (ctrl, cond, plant, contact).
+
+    RK4 sub-steps are raised (1, 2, 4) only when a run diverges; the note says why.
+    """
+    fid_cases = [Case(c, k, pl, ct, 1) for c in ("robust", "model-based") for k in (1, 2)
+                 for pl in ("task", "joint") for ct in ("scheduled", "unilateral")]
+    fid_rows, fid = [], {}
+    for case in fid_cases:
+        note = ""
+        res = None
+        for sub in (1, 2, 4):
+            try:
+                res = run_cached(_loop(Case(case.controller, case.condition, case.plant, case.contact, sub)),
+                                 backend, cache)
+                break
+            except FloatingPointError as exc:
+                note = f"diverges at rk4x{sub}: {str(exc).split('; ')[1] if '; ' in str(exc) else exc}"
+                log(f"  {case.label}: {note}")
+        if res is None:
+            fid_rows.append([case.controller, case.condition, case.plant, case.contact, "—"] + ["—"] * 10)
+            continue
+        m = res.metrics()
+        m["heading_drift"] = float(np.ptp(res.q[:, 2]))
+        fid[(case.controller, case.condition, case.plant, case.contact)] = m
+        fid_rows.append([case.controller, str(case.condition), case.plant, case.contact, f"x{sub}"]
+                        + [m[k] for k in ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tec")]
+                        + [m[k] for k in _FIDELITY_EXTRA] + [m["heading_drift"]] + ([note] if note else [""]))
+        log(f"  {case.label:45s} rmse_x={m['rmse_x']:.4f}")
+    atomic_write_text(
+        out / "fidelity.md",
+        "# Plant fidelity and contact model\n\nGenerated by `casmm reproduce`. `task` = the paper's reduced "
+        "plant (14); `joint` = joint-space model (6) with the wall as a constraint (self-motion free). "
+        "`scheduled` = bilateral contact on [T1, T2); `unilateral` = contact when the tip reaches the wall, "
+        "released when λ_h < 0. RK4 substeps are raised only when 1 ms diverges (the note says why).\n\n"
+        + _md_table(_FIDELITY_HEADER, fid_rows) + "\n")
+    return fid
+
+
+def _csv_text(rows: list[dict]) -> str:
+    """``rows`` as CSV text (header from the first row; the csv module's \\r\\n line ends)."""
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _write_readme(out: Path, s: dict) -> None:
+    from casmm.report.readme_text import results_readme
+
+    atomic_write_text(out / "README.md", results_readme(s))
