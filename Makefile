@@ -8,16 +8,17 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.casmm-installed
 PYTEST_ARGS ?=
 
-.PHONY: all setup test test-all reproduce bench clean
+.PHONY: all setup test test-all reproduce compare bench clean
 
 all: test
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
-# re-install only when the dependency list changes
-$(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+# re-install only when the dependency list changes; constraints.txt pins the versions results/
+# was generated with (pyproject.toml keeps ranges)
+$(STAMP): pyproject.toml constraints.txt | $(PY)
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[test]'
 	@touch $@
 
 setup: $(STAMP)
@@ -35,6 +36,13 @@ reproduce: $(STAMP)
 	$(PY) studies/gain_study.py --out results
 	$(PY) studies/embedded_study.py --out results --gains results/tuned_gains.json
 	$(PY) studies/engine_validation.py --out results
+
+# after reproduce: every metric of the regenerated results/ against the committed ones (git show
+# $(COMPARE_REF):results/FILE), bit for bit; exclusions (timings, the Nelder-Mead baseline) are
+# listed in casmm/report/compare.py. Exit status 1 on any difference.
+COMPARE_REF ?= HEAD
+compare: reproduce
+	$(PY) studies/compare_results.py --results results --ref $(COMPARE_REF)
 
 bench: $(STAMP)
 	$(PY) -m casmm bench --out results
