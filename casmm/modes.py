@@ -13,7 +13,8 @@ from typing import Literal
 from casmm.errors import ConfigError
 
 __all__ = ["Plant", "Contact", "ForceMeasurement", "Backend", "ControllerName", "PLANTS", "CONTACT_MODES",
-           "CONTACT_ALIASES", "FORCE_MEASUREMENTS", "BACKENDS", "CONTROLLER_NAMES", "check_mode"]
+           "CONTACT_ALIASES", "FORCE_MEASUREMENTS", "BACKENDS", "CONTROLLER_NAMES", "NullSpace",
+           "NULL_SPACE_MODES", "check_mode"]
 
 #: Plant fidelity: the reduced-order task-space model (14) or the joint-space model (6).
 Plant = Literal["task", "joint"]
@@ -36,6 +37,11 @@ FORCE_MEASUREMENTS: tuple[str, ...] = ("algebraic", "delayed", "filtered")
 #: How a CasADi Function is evaluated: the virtual machine or generated, compiled C.
 Backend = Literal["vm", "compiled"]
 BACKENDS: tuple[str, ...] = ("vm", "compiled")
+
+#: The null-space term added to a task-space law (casmm.control.null_space): none (the paper's),
+#: damping of the self-motion, or damping plus a platform-heading spring.
+NullSpace = Literal["off", "damp", "heading"]
+NULL_SPACE_MODES: tuple[str, ...] = ("off", "damp", "heading")
 
 ControllerName = Literal["robust", "model-based"]
 CONTROLLER_NAMES: tuple[str, ...] = ("robust", "model-based")

@@ -104,6 +104,10 @@ class Controller:
     def n_g(self) -> int:
         return len(self.gain_vector())
 
+    def cache_key(self) -> tuple:
+        """What a Function built from :meth:`law` depends on besides the gain vector (cache key)."""
+        return (type(self),)
+
     def initial_state(self) -> np.ndarray:
         return np.zeros(self.n_xc)
 

@@ -108,13 +108,13 @@ def controller_step_function(controller: Controller, scenario: Scenario) -> ca.F
     """
     check_controller(controller)
     check_scenario(scenario)
-    key = (type(controller), controller.n_xc, controller.n_g, scenario.trajectory, scenario.surface)
+    key = (controller.cache_key(), controller.n_xc, controller.n_g, scenario.trajectory, scenario.surface)
     if key not in _CTRL_CACHE:
         _CTRL_CACHE[key] = _controller_step(controller, *key[1:])
     return _CTRL_CACHE[key]
 
 
-# (controller class, n_xc, n_g, trajectory, surface) -> Function; the gains are a runtime input
+# (controller.cache_key(), n_xc, n_g, trajectory, surface) -> Function; the gains are a runtime input
 _CTRL_CACHE: dict = {}
 
 
