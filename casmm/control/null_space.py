@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from casmm import modes
+from casmm.modes import NULL_SPACE_MODES, check_mode
 from casmm._linalg import spd_solve
 from casmm._validate import as_number
 from casmm.control.base import ControlOutput, Controller, ControlSignals
@@ -132,7 +132,7 @@ class NullSpaceController(Controller):
     def __init__(self, base: Controller, mode: str = "damp", gains: NullSpaceGains | None = None):
         if not isinstance(base, Controller) or isinstance(base, NullSpaceController):
             raise ConfigError(f"base: expected a casmm task-space Controller, got {type(base).__name__}")
-        self.mode = modes.check_mode("null_space", mode, tuple(m for m in modes.NULL_SPACE_MODES if m != "off"))
+        self.mode = check_mode("null_space", mode, tuple(m for m in NULL_SPACE_MODES if m != "off"))
         ns = NullSpaceGains() if gains is None else gains
         if not isinstance(ns, NullSpaceGains):
             raise ConfigError(f"null-space gains: expected NullSpaceGains, got {type(ns).__name__}")
@@ -167,7 +167,7 @@ class NullSpaceController(Controller):
 
 def with_null_space(controller: Controller, mode: str = "off", gains: NullSpaceGains | None = None) -> Controller:
     """``controller`` with the null-space term of ``mode``; ``off`` returns it unchanged (the paper's law)."""
-    mode = modes.check_mode("null_space", mode, modes.NULL_SPACE_MODES)
+    mode = check_mode("null_space", mode, NULL_SPACE_MODES)
     if mode == "off":
         return controller
     return NullSpaceController(controller, mode, gains)
