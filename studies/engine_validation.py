@@ -31,9 +31,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from casmm.control import make_controller
-from casmm.control.gains import Gains, load_gains
+from casmm.control.gains import Gains, NullSpaceGains, load_gains
+from casmm.control.null_space import with_null_space
 from casmm.engine.loop import EngineLoop, EngineOptions, EngineResult
-from casmm.engine.validation import platform_velocity, torque_residuals, validation_metrics
+from casmm.engine.validation import heading_deviation, platform_velocity, torque_residuals, validation_metrics
 from casmm.errors import EngineDiverged
 from casmm.loop import ClosedLoop, SimOptions, SimResult
 from casmm.scenario import Scenario
@@ -56,6 +57,25 @@ class Row:
     sim: str                      # "casadi" or "engine"
     plant: str = "task"           # casadi rows
     engine: dict = field(default_factory=dict)   # EngineOptions fields; "cascade" -> CascadeSettings fields
+    null_space: str = "off"       # the null-space term (casmm.control.null_space), NullSpaceGains() defaults
+
+
+#: The null-space rows (issue 12): the term in CasADi's joint plant and in both engine modes; their
+#: table compares each with its term-free row (:data:`NULL_SPACE_REFERENCE`).
+NULL_SPACE_ROWS = [
+    Row("ns-casadi-joint", "CasADi, joint plant (6), null-space damp", "paper", "casadi", plant="joint",
+        null_space="damp"),
+    Row("ns-torque", "MuJoCo torque, 1 kHz, algebraic force, null-space damp", "paper", "engine", null_space="damp"),
+    Row("ns-cascade", "MuJoCo cascade, algebraic force, null-space damp", "paper", "engine",
+        engine={"mode": "cascade"}, null_space="damp"),
+    Row("ns-torque-heading", "MuJoCo torque, 1 kHz, algebraic force, null-space heading", "paper", "engine",
+        null_space="heading"),
+    Row("ns-cascade-heading", "MuJoCo cascade, algebraic force, null-space heading", "paper", "engine",
+        engine={"mode": "cascade"}, null_space="heading"),
+]
+#: Each null-space row's term-free counterpart.
+NULL_SPACE_REFERENCE = {"ns-casadi-joint": "casadi-joint", "ns-torque": "torque", "ns-cascade": "cascade",
+                        "ns-torque-heading": "torque", "ns-cascade-heading": "cascade"}
 
 
 def _rows(tuned: bool) -> list[Row]:
@@ -83,7 +103,7 @@ def _rows(tuned: bool) -> list[Row]:
                  Row("t-torque-delayed", "MuJoCo torque, 1 kHz, delayed force", "tuned", "engine",
                      engine={"force_measurement": "delayed"}),
                  Row("t-cascade", "MuJoCo cascade, algebraic force", "tuned", "engine", engine={"mode": "cascade"})]
-    return rows
+    return rows + NULL_SPACE_ROWS
 
 
 GAIN_SETS_TEXT = {
@@ -111,7 +131,9 @@ def _options(row: Row) -> EngineOptions:
 
 
 def _key(row: Row, gains: Gains, sources: str) -> str:
-    return f"{row.key}-" + digest({"row": row.__dict__, "gains": gains.to_dict(), "condition": CONDITION}, sources,
+    # the term-free rows keep the key material they had before the null-space field existed
+    fields = {k: v for k, v in row.__dict__.items() if not (k == "null_space" and v == "off")}
+    return f"{row.key}-" + digest({"row": fields, "gains": gains.to_dict(), "condition": CONDITION}, sources,
                                   length=16)
 
 
@@ -139,7 +161,9 @@ def _load(cache: ArrayCache, key: str):
 
 def _run(row: Row, gains: Gains, backend: str):
     sc = Scenario.paper(CONDITION)
-    ctrl = make_controller("robust", gains)
+    # with the term: its default gains, desired heading = the heading at t = 0 (docs/control.md, "Null space")
+    ns_gains = NullSpaceGains(psi_d=float(sc.initial.theta)) if row.null_space != "off" else None
+    ctrl = with_null_space(make_controller("robust", gains), row.null_space, ns_gains)
     if row.sim == "casadi":
         loop = ClosedLoop(ctrl, sc, SimOptions(plant=row.plant))
         try:
@@ -287,6 +311,37 @@ def _table(rows, metrics) -> str:
     return "\n".join(lines)
 
 
+NULL_SPACE_HEADER = ("configuration", "heading range (rad)", "max null speed (rad/s)",
+                     "RMS heading − task plant's (rad)", "max |heading − task plant's| (rad)", "RMSE_p X^w (m)", "Y^w",
+                     "Z^w", "RMSE_f (N)", "TEC (J)", "max slip (m/s)")
+
+
+def _null_space_table(metrics) -> str:
+    """Each null-space row under its term-free counterpart (and CasADi's task plant, the reference heading)."""
+    lines = ["| " + " | ".join(NULL_SPACE_HEADER) + " |", "|" + "---|" * len(NULL_SPACE_HEADER)]
+    labels = {r.key: r.label for r in _rows(False)}
+    order = ["casadi-task"]
+    for ns_key, ref_key in NULL_SPACE_REFERENCE.items():
+        order += [k for k in (ref_key, ns_key) if k not in order]
+    for key in order:
+        m = metrics.get(key)
+        if m is None:
+            continue
+        ran = "" if not m["failure"] else f" (✗ stopped at {_f(m['completed_s'], 4)} s)"
+        vals = [labels[key] + ran] + [_f(m[k]) for k in (
+            "heading_range", "max_null_speed", "rms_heading_deviation", "max_heading_deviation", "rmse_x", "rmse_y",
+            "rmse_z", "rmse_f", "tec", "max_slip")]
+        lines.append("| " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+def _ratio(metrics, key, ref_key, name) -> str:
+    a, b = metrics.get(key), metrics.get(ref_key)
+    if a is None or b is None or not a[name] > 0:
+        return "—"
+    return f"{b[name] / a[name]:.1f}"
+
+
 def _failures(rows, metrics) -> str:
     out = []
     for row in rows:
@@ -338,7 +393,7 @@ RMSE_p per world axis, RMSE_f, TV_τ and TEC as Table 6 (1 ms samples over the r
 |(39)| (lateral velocity of the axle midpoint, m/s); max penetration of the tip into the wall. ✗ = the
 run stopped early (robot tipped over or torques exploded): its metrics cover the part that ran.
 
-{_table(rows, metrics)}
+{_table([r for r in rows if r.null_space == "off"], metrics)}
 
 Runs that stopped:
 
@@ -448,6 +503,23 @@ different magnitudes, for the reason it gives: the low-level loops, not the cont
 measured torques (the controller's own τ from the measurements is the third line of the cascade
 column: it differs from the applied torque most at the contact transitions).
 
+**8. The null-space term in the engine (issue 12).** The same term casmm adds to the law on option
+(`casmm engine --null-space damp`, docs/control.md "Null space") closes the loop here through the same
+controller Function. In CasADi's joint plant it removes the self-motion: heading range
+{val('casadi-joint', 'heading_range')} → {val('ns-casadi-joint', 'heading_range')} rad (task plant
+{val('casadi-task', 'heading_range')} rad). The engine does not show that drift to begin with: without the
+term the heading range is {val('torque', 'heading_range')} rad (torque) and {val('cascade', 'heading_range')}
+rad (cascade), close to the task plant's, so the heading *range* can only fall to
+{val('ns-torque', 'heading_range')} / {val('ns-cascade', 'heading_range')} rad with `damp`. What the term
+removes in the engine is the heading's excursion from the task plant's heading: its RMS falls
+{_ratio(metrics, 'ns-torque', 'torque', 'rms_heading_deviation')}× in torque mode
+({val('torque', 'rms_heading_deviation')} → {val('ns-torque', 'rms_heading_deviation')} rad) and
+{_ratio(metrics, 'ns-cascade', 'cascade', 'rms_heading_deviation')}× in cascade mode
+({val('cascade', 'rms_heading_deviation')} → {val('ns-cascade', 'rms_heading_deviation')} rad). The largest
+null-space speed, reached in the saturated start, hardly changes. Simulated, condition 1, 12 s:
+
+{_null_space_table(metrics)}
+
 Figures: `engine_fig8_joint_velocities.png`, `engine_fig9_platform.png`, `engine_fig10_tip.png`,
 `engine_force.png`, `engine_fig11_torques.png`.
 """
@@ -552,6 +624,8 @@ def main(argv=None) -> int:
             how = "ran"
         runs[row.key] = res
         metrics[row.key] = validation_metrics(res, failure)
+        if "casadi-task" in runs:  # the paper's plant: the heading the task asks for (rows come after it)
+            metrics[row.key].update(heading_deviation(res, runs["casadi-task"]))
         m = metrics[row.key]
         print(f"  {row.gains:8s} {row.key:18s} {how:6s} {time.perf_counter() - t0:6.1f} s  "
               f"rmse_x={m['rmse_x']:.4f} rmse_f={m['rmse_f']:.4g} ran {m['completed_s']:.3f} s"
@@ -585,4 +659,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from casmm.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, "engine_validation"))

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from casmm.cli import main
-from casmm.loop import METRIC_KEYS
+from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
 
 def test_report_prints_readings_and_tip(capsys):
@@ -20,8 +20,10 @@ def test_report_prints_readings_and_tip(capsys):
 def test_simulate_json_has_the_contract_keys(capsys):
     assert main(["simulate", "--controller", "robust", "--condition", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert list(data) == list(METRIC_KEYS)
+    assert list(data) == list(METRIC_KEYS) + list(SELF_MOTION_KEYS)   # today's keys in their order, then the new
     assert data["max_force_err"] < 0.017
+    # the paper's plant (14) has no null space: the joint rates never leave the row space of J_jt (round-off)
+    assert data["max_null_speed"] < 1e-10 and 3.0 < data["heading_range"] < 3.5
 
 
 @pytest.mark.parametrize("argv,match", [
@@ -30,6 +32,9 @@ def test_simulate_json_has_the_contract_keys(capsys):
     (["simulate", "--plant", "rigid"], "invalid choice: 'rigid'"),
     (["simulate", "--gains", "/nonexistent/g.json"], "not found"),
     (["simulate", "--substeps", "0"], "SimOptions.substeps"),
+    (["simulate", "--null-space", "spin"], "invalid choice: 'spin'"),
+    (["simulate", "--k-ns", "2"], "--k-ns: the null-space term is off"),
+    (["simulate", "--null-space", "damp", "--k-ns", "-1"], "--k-ns: expected a finite number > 0"),
 ])
 def test_bad_simulate_input_is_one_line_error(argv, match, capsys):
     with pytest.raises(SystemExit) if "invalid choice" in match else _nullcontext():
@@ -65,8 +70,49 @@ def test_out_path_that_is_a_file_is_one_line_error(tmp_path, capsys):
 def test_help_explains_every_option():
     r = subprocess.run([sys.executable, "-m", "casmm", "simulate", "--help"], capture_output=True, text=True,
                        check=True)
-    for opt in ("--controller", "--condition", "--plant", "--contact", "--gains", "--json", "--backend"):
+    for opt in ("--controller", "--condition", "--plant", "--contact", "--gains", "--json", "--backend",
+                "--null-space {off,damp,heading}", "--k-ns", "--k-psi"):
         assert opt in r.stdout
+    assert "this option wins over the file" in " ".join(r.stdout.split())
+
+
+# ---------------------------------------------------------------------------------- null space
+
+#: The self-motion of the paper's law on the joint plant, robust controller, condition 1
+#: (results/fidelity.md): the heading sweeps 19.6 rad; the task plant's heading range is 3.38 rad.
+TASK_PLANT_HEADING_RANGE = 3.4
+
+
+def _simulate_json(capsys, *argv):
+    assert main(["simulate", "--plant", "joint", "--json", *argv]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("mode", ["off", "damp", "heading"])
+def test_simulate_null_space_values(mode, capsys):
+    """Every mode runs on the joint plant and prints the self-motion keys; damp brings the heading range
+    down to the task plant's (simulated; 19.6 rad without the term)."""
+    data = _simulate_json(capsys, "--null-space", mode)
+    assert list(data) == list(METRIC_KEYS) + list(SELF_MOTION_KEYS)
+    if mode == "off":
+        assert data["heading_range"] > 15
+    if mode == "damp":
+        assert data["heading_range"] <= TASK_PLANT_HEADING_RANGE
+    if mode != "off":
+        assert data["heading_range"] < 10 and data["max_force_err"] < 0.017
+
+
+def test_simulate_honours_the_gains_files_null_space_section(tmp_path, capsys):
+    """A gains file's "null_space" section turns the term on; --null-space off, given explicitly, wins."""
+    from casmm.control.gains import Gains, null_space_to_dict
+
+    f = tmp_path / "g.json"
+    Gains.paper().to_file(f, null_space=null_space_to_dict("damp"))
+    from_file = _simulate_json(capsys, "--gains", str(f))
+    explicit = _simulate_json(capsys, "--gains", str(f), "--null-space", "damp")
+    assert from_file == {**explicit, "wall_s": from_file["wall_s"]}
+    off = _simulate_json(capsys, "--gains", str(f), "--null-space", "off")
+    assert off["heading_range"] > 15 > from_file["heading_range"]
 
 
 def test_module_entry_point():

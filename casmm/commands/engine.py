@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from casmm.commands._common import (add_condition_option, add_gains_option, gains_from_option, print_metrics,
-                                    scenario_for_condition)
+from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
+                                    print_metrics, scenario_for_condition, with_null_space_option)
 from casmm.errors import CliError, EngineDiverged
 
 
@@ -21,6 +21,7 @@ def add_parser(sub) -> None:
                         "position PID with a 20 rad/s velocity limit)")
     add_gains_option(p, "JSON gains file of the robust controller (as written by Gains.to_file); default Table 5")
     add_condition_option(p, "test condition: 1 = 0.5x, 2 = 8x the Section 4 disturbance; 0 = none")
+    add_null_space_option(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (default: the scenario's 12 s)")
     p.add_argument("--force-measurement", default="algebraic", choices=["algebraic", "delayed"],
@@ -34,7 +35,9 @@ def add_parser(sub) -> None:
     p.add_argument("--noise", type=float, nargs=3, default=None, metavar=("Q", "NU", "F"),
                    help="measurement noise standard deviations: q (m, rad), nu (rad/s), force (N)")
     p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise (default 0)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (those of `casmm "
+                                                       "simulate` in its order, then max_slip, max_penetration, "
+                                                       "heading_range, max_null_speed)")
     p.set_defaults(func=_run)
 
 
@@ -48,7 +51,7 @@ def _run(args) -> int:
 
     from casmm.control import make_controller
     from casmm.engine.loop import ENGINE_METRIC_KEYS, EngineLoop, EngineOptions
-    from casmm.loop import METRIC_KEYS
+    from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration: expected a number of seconds > 0, got {args.duration}")
@@ -56,6 +59,7 @@ def _run(args) -> int:
         raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
     gains, _ = gains_from_option(args.gains, "robust")
     scenario = scenario_for_condition(args.condition)
+    controller = with_null_space_option(make_controller("robust", gains), args, args.gains, scenario)
     opts = EngineOptions(mode=args.mode, force_measurement=args.force_measurement,
                          control_substeps=args.control_rate // 1000, seed=args.seed)
     if args.noise is not None:
@@ -63,9 +67,9 @@ def _run(args) -> int:
     if args.half_linear_command:
         opts = replace(opts, cascade=replace(opts.cascade, linear_command_scale=0.5))
     try:
-        res = EngineLoop(make_controller("robust", gains), scenario, opts).run(args.duration)
+        res = EngineLoop(controller, scenario, opts).run(args.duration)
     except EngineDiverged as exc:
         raise CliError(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)") from None
     m = res.metrics()
-    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS, args.json)
+    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS + tuple(SELF_MOTION_KEYS), args.json)
     return 0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from casmm.commands._common import (add_condition_option, add_gains_option, gains_from_option, out_dir,
-                                    scenario_for_condition)
+from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
+                                    null_space_from_options, out_dir, scenario_for_condition)
 from casmm.errors import CliError
 from casmm.modes import CONTROLLER_NAMES, PLANTS
 
@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
                         "or docs/control.md defaults (model-based)")
     p.add_argument("--plant", default="task", choices=list(PLANTS),
                    help="plant fidelity of the plant step and closed loop (see casmm.loop.plant)")
+    add_null_space_option(p)
     p.add_argument("--steps", type=_positive_int, default=None, metavar="N",
                    help="samples of the Python reference closed loop written to DIR/data (default: the whole "
                         "12 s scenario, 12000)")
@@ -65,11 +66,13 @@ def _run(args) -> int:
         reason = str(exc).split("not writable", 1)[-1].strip() or "(not writable)"
         raise CliError(f"--out {args.out}: folder is not writable {reason}") from None
     scenario = scenario_for_condition(args.condition)
+    null_space, ns_gains = null_space_from_options(args, args.gains, scenario)
     if not (args.rate > 0 and args.rate < 1e7):
         raise CliError(f"--rate: expected a rate in Hz > 0, got {args.rate:g}")
     # an ExportError (a CasmmError) reaches casmm.cli.main, which prints its first line
     res = export(out, controller=args.controller, gains=gains, plant=args.plant, steps=args.steps,
-                 scenario=scenario, dt=1.0 / args.rate, substeps=args.substeps, build=args.build)
+                 scenario=scenario, dt=1.0 / args.rate, substeps=args.substeps, build=args.build,
+                 null_space=null_space, null_space_gains=ns_gains)
     _print_summary(res)
     return 0
 
@@ -77,7 +80,9 @@ def _run(args) -> int:
 def _print_summary(res) -> None:
     m = res.manifest
     ref = m["closed_loop"]["reference_metrics_python"] or {}
-    print(f"wrote {res.path} ({m['controller']['name']} controller, {m['plant']['fidelity']} plant, "
+    ns = m["controller"]["null_space"]["mode"]
+    term = "" if ns == "off" else f" + null-space {ns}"
+    print(f"wrote {res.path} ({m['controller']['name']} controller{term}, {m['plant']['fidelity']} plant, "
           f"{len(m['files_sha256']) + 1} files{', built' if res.built else ''})")
     if ref.get("diverged_at_s") is not None:
         print(f"warning: the reference closed loop diverges at t = {ref['diverged_at_s']:.3f} s with these "

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from casmm.commands._common import (add_condition_option, add_gains_option, gains_from_option, print_metrics,
-                                    scenario_for_condition)
+from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
+                                    print_metrics, scenario_for_condition, with_null_space_option)
 from casmm.errors import CliError
 from casmm.modes import BACKENDS, CONTROLLER_NAMES, FORCE_MEASUREMENTS, PLANTS
 
@@ -32,24 +32,28 @@ def add_parser(sub) -> None:
                         "first-order sensor")
     add_gains_option(p, "JSON gains file (as written by `casmm tune` or Gains.to_file); default: Table 5 "
                         "(robust) or docs/control.md defaults (model-based)")
+    add_null_space_option(p)
     p.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per 1 ms step (default 1)")
     p.add_argument("--backend", default="vm", choices=list(BACKENDS),
                    help="vm: CasADi virtual machine; compiled: generated C (needs a C compiler)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (the Table 6 keys, "
+                                                       "then heading_range and max_null_speed)")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
     from casmm.control import make_controller
-    from casmm.loop import METRIC_KEYS, ClosedLoop, SimOptions
+    from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS, ClosedLoop, SimOptions
 
     gains, _ = gains_from_option(args.gains, args.controller)
+    scenario = scenario_for_condition(args.condition)
+    controller = with_null_space_option(make_controller(args.controller, gains), args, args.gains, scenario)
     opts = SimOptions(plant=args.plant, contact=args.contact, force_measurement=args.force_measurement,
                       substeps=args.substeps)
-    loop = ClosedLoop(make_controller(args.controller, gains), scenario_for_condition(args.condition), opts)
+    loop = ClosedLoop(controller, scenario, opts)
     try:
         res = loop.run(args.backend)
     except FloatingPointError as exc:  # a diverged run (DivergenceError or NumPy's): one line
         raise CliError(str(exc)) from None
-    print_metrics(res.metrics(), METRIC_KEYS, args.json)
+    print_metrics(res.metrics(), METRIC_KEYS + SELF_MOTION_KEYS, args.json)
     return 0

@@ -7,8 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from casmm.commands._common import gains_from_option, out_dir, progress_printer
+from casmm.commands._common import (add_null_space_option, gains_from_option, null_space_from_options, out_dir,
+                                    progress_printer)
 from casmm.errors import CliError
+from casmm.modes import PLANTS
 
 
 def _out_file(path: str) -> Path:
@@ -32,10 +34,18 @@ def _run(args) -> int:
         raise CliError(f"--span: expected a factor > 1, or 0 for the global bounds, got {args.span}")
     if args.max_peak_torque is not None and not args.max_peak_torque > 0:
         raise CliError(f"--max-peak-torque: expected a positive number of N m, got {args.max_peak_torque}")
+    if not 1 <= args.substeps <= 100:
+        raise CliError(f"--substeps: expected an integer in [1, 100], got {args.substeps}")
     out_path = _out_file(args.out)
     x0, _ = gains_from_option(args.start, "robust")
+    from casmm.loop import SimOptions
+    from casmm.scenario import Scenario
+
+    # the term's psi_d defaults to the heading at t = 0, the same in both test conditions (Table 5)
+    null_space, ns_gains = null_space_from_options(args, args.start, Scenario.paper(1))
     progress = progress_printer("tune", args.quiet)
-    problem = RobotProblem(switch_integrator=False)
+    problem = RobotProblem(options=SimOptions(plant=args.plant, substeps=args.substeps), switch_integrator=False,
+                           null_space=null_space, null_space_gains=ns_gains)
     if args.objective == "bound":
         res = tune_bound(problem, args.certificate or "analytic", max_peak_torque=args.max_peak_torque,
                          seed=args.seed, time_limit=args.time_limit, progress=progress)
@@ -55,6 +65,12 @@ def _run(args) -> int:
             "scenarios": [s.name for s in problem.scenarios], "certificate": args.certificate,
             "max_peak_torque": args.max_peak_torque, "seed": args.seed, "objective_value": best.objective,
             "start": args.start, "tool": "casmm tune"}
+    if args.plant != "task" or args.substeps != 1:   # (the defaults write the file they always wrote)
+        prov.update(plant=args.plant, substeps=args.substeps)
+    if null_space != "off":
+        from casmm.control.gains import NULL_SPACE_KEY, null_space_to_dict
+
+        prov[NULL_SPACE_KEY] = null_space_to_dict(null_space, ns_gains)
     best.gains.to_file(out_path, **json.loads(json.dumps(prov, default=str)))
     report["out"] = str(out_path)
     if best.status not in ("ok", "certified"):
@@ -62,13 +78,17 @@ def _run(args) -> int:
     if args.json:
         print(json.dumps(report, indent=1, default=str))
     else:
-        print(f"wrote {out_path}: {best.gains.to_dict()} (status: {best.status}, objective {best.objective:.4g})")
+        term = "" if null_space == "off" else f" with the null-space term {null_space} (fixed)"
+        print(f"wrote {out_path}: {best.gains.to_dict()}{term} (status: {best.status}, objective {best.objective:.4g})")
     return 0
 
 
 def add_parser(sub) -> None:
     """Register ``casmm tune`` on the sub-command parsers ``sub``."""
-    p = sub.add_parser("tune", help="synthesise gains (bound-driven or simulation-driven) and write a gains file")
+    p = sub.add_parser("tune", help="synthesise gains (bound-driven or simulation-driven) and write a gains file",
+                       description="Synthesise the robust law's gains and write a gains file. With --null-space the "
+                                   "term is present in every simulation with its gains fixed; the searches move the "
+                                   "law's gains, and the file's \"null_space\" section records the term.")
     p.add_argument("--objective", default="tracking", help="bound (minimise a certificate's eps3) or tracking "
                                                            "(weighted RMSE/TV/TEC with exact gradients)")
     p.add_argument("--certificate", default=None, help="analytic, sdp or linear-exact (bound: the certificate "
@@ -83,6 +103,13 @@ def add_parser(sub) -> None:
     p.add_argument("--span", type=float, default=100.0,
                    help="tracking: search gains within [start / span, start * span] (0: the global bounds)")
     p.add_argument("--no-baseline", action="store_true", help="skip the derivative-free baseline")
+    p.add_argument("--plant", default="task", choices=list(PLANTS),
+                   help="plant every simulation of the search runs on: task = the paper's reduced plant (14), "
+                        "joint = the joint-space model (6), where the null space is free")
+    p.add_argument("--substeps", type=int, default=1, metavar="N",
+                   help="RK4 sub-steps per 1 ms step of every simulation (default 1; the joint plant's condition 2 "
+                        "needs 2 with the paper's gains)")
+    add_null_space_option(p, file_option="--start")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")

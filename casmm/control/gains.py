@@ -5,6 +5,15 @@ compiled library) serves every gain set. :data:`GAIN_LAYOUT` is the only place t
 entries of ``g``; :func:`split_gains` cuts ``g`` (numeric or symbolic) along it, and
 :func:`gain_vector` builds it from a record. :func:`load_gains` is the only reader of gains files
 (``casmm simulate|engine|export|verify|tune --gains``, the studies and :meth:`Gains.from_file`).
+
+The null-space term (issue 12, :mod:`casmm.control.null_space`) keeps its record
+:class:`NullSpaceGains` and layout :data:`NULL_SPACE_LAYOUT` here too (so this module imports no
+law), and its part of a gains file: a ``"null_space"`` object next to ``"gains"``,
+
+    {"gains": {...}, "null_space": {"mode": "damp", "k_ns": 5.0, "k_psi": 2.0, "psi_d": -0.8727}}
+
+read by :func:`read_null_space` and written by :func:`null_space_to_dict`; :func:`read_gains_file`
+leaves it out of the base law's gains (and keeps it in the provenance).
 """
 
 from __future__ import annotations
@@ -15,11 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from casmm._validate import as_positive_diagonal
+from casmm._validate import as_number, as_positive_diagonal
 from casmm.errors import ConfigError
+from casmm.modes import NULL_SPACE_MODES, check_mode
+from casmm.params import InitialState
 
-__all__ = ["Gains", "ModelBasedGains", "GAIN_LAYOUT", "GAIN_TYPES", "gain_vector", "split_gains", "load_gains",
-           "read_gains_file"]
+__all__ = ["Gains", "ModelBasedGains", "NullSpaceGains", "GAIN_LAYOUT", "GAIN_TYPES", "NULL_SPACE_LAYOUT",
+           "NULL_SPACE_KEY", "gain_vector", "split_gains", "load_gains", "read_gains_file", "read_null_space",
+           "null_space_to_dict"]
 
 
 @dataclass(frozen=True)
@@ -97,6 +109,61 @@ class ModelBasedGains:
         return cls(**_checked_keys(data, "model-based", source))
 
 
+#: Entries the null-space term appends to the runtime gain vector ``g`` (after the base law's): (name, size).
+NULL_SPACE_LAYOUT = (("k_ns", 1), ("k_psi", 1), ("psi_d", 1))
+
+#: The key of a gains file that holds the null-space term (next to ``"gains"``).
+NULL_SPACE_KEY = "null_space"
+
+
+@dataclass(frozen=True)
+class NullSpaceGains:
+    """Gains of the null-space term (:mod:`casmm.control.null_space`, docs/control.md "Null space").
+
+    Attributes
+    ----------
+    k_ns : float
+        Damping rate of the null-space velocity (1/s), > 0: ``tau_0 = -k_ns M_j N nu``.
+    k_psi : float
+        Heading stiffness (N m / rad), >= 0; used by ``heading`` only. Default 2: at 20 the
+        condition-2 run on the joint plant rings (TEC 2.5e5 J, docs/control.md "Null space").
+    psi_d : float
+        Desired platform heading (rad); ``heading`` only. Default: the heading of Table 5 at
+        t = 0 (``InitialState.paper().theta = -0.8727``), the platform facing the wall as it started.
+    """
+
+    k_ns: float = 5.0
+    k_psi: float = 2.0
+    psi_d: float = InitialState.paper().theta
+
+    def __post_init__(self):
+        object.__setattr__(self, "k_ns", as_number("NullSpaceGains.k_ns", self.k_ns, positive=True))
+        object.__setattr__(self, "k_psi", as_number("NullSpaceGains.k_psi", self.k_psi, nonnegative=True))
+        object.__setattr__(self, "psi_d", as_number("NullSpaceGains.psi_d", self.psi_d))
+
+    def to_dict(self) -> dict:
+        """``{name: [value]}`` in :data:`NULL_SPACE_LAYOUT` order (the gain-vector convention)."""
+        return {name: [getattr(self, name)] for name, _ in NULL_SPACE_LAYOUT}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "null_space") -> "NullSpaceGains":
+        """Build from a mapping with a subset of the keys of :data:`NULL_SPACE_LAYOUT` (the rest default).
+
+        Values are numbers or one-element lists (as :meth:`to_dict` writes them).
+        """
+        names = [n for n, _ in NULL_SPACE_LAYOUT]
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a JSON object with keys from {names}")
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ConfigError(f"{source}: unknown keys {unknown}; expected a subset of {names}")
+        vals = {}
+        for k, v in data.items():
+            v = v[0] if isinstance(v, list) and len(v) == 1 else v
+            vals[k] = as_number(f"{source}.{k}", v, positive=k == "k_ns", nonnegative=k == "k_psi")
+        return cls(**vals)
+
+
 #: Entries of the runtime gain vector ``g`` of each controller, in order: (name, size).
 GAIN_LAYOUT = {"robust": (("k", 3), ("alpha1", 3), ("alpha2", 3), ("K_lambda", 1)),
                "model-based": (("K_p", 3), ("K_v", 3), ("K_f", 1))}
@@ -149,6 +216,22 @@ def read_gains_file(path, controller: str = "robust"):
         names the file).
     """
     cls = GAIN_TYPES[_controller_name(controller)]
+    p, data = _read_json(path)
+    if "controller" in data and data["controller"] != controller:
+        raise ConfigError(f"gains file {p}: written for controller {data['controller']!r}, not {controller!r}")
+    nested = isinstance(data.get("gains"), dict)
+    raw = data["gains"] if nested else data
+    raw = {k: v for k, v in raw.items() if k not in ("controller", NULL_SPACE_KEY)}
+    provenance = {k: v for k, v in data.items() if k != "gains"} if nested else {}
+    try:
+        return cls.from_dict(raw, source=f"gains file {p}"), provenance
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(f"gains file {p}") else f"gains file {p}: {msg}") from None
+
+
+def _read_json(path):
+    """``(Path, JSON object)`` of a gains file; ConfigError naming the file otherwise."""
     p = Path(path)
     try:
         data = json.loads(p.read_text())
@@ -158,17 +241,58 @@ def read_gains_file(path, controller: str = "robust"):
         raise ConfigError(f"gains file {p}: is a folder, expected a JSON file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"gains file {p}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"gains file {p}: not valid JSON (nested too deeply)") from None
     except OSError as exc:
         raise ConfigError(f"gains file {p}: cannot be read ({exc.__class__.__name__})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"gains file {p}: expected a JSON object")
-    if "controller" in data and data["controller"] != controller:
-        raise ConfigError(f"gains file {p}: written for controller {data['controller']!r}, not {controller!r}")
-    nested = isinstance(data.get("gains"), dict)
-    raw = data["gains"] if nested else data
-    raw = {k: v for k, v in raw.items() if k != "controller"}
-    provenance = {k: v for k, v in data.items() if k != "gains"} if nested else {}
-    return cls.from_dict(raw, source=f"gains file {p}"), provenance
+    return p, data
+
+
+def read_null_space(path):
+    """The null-space term of a gains file: ``(mode, NullSpaceGains)``, or ``("off", None)``.
+
+    The term is the file's ``"null_space"`` object (:data:`NULL_SPACE_KEY`), ``{"mode": "damp" |
+    "heading" | "off", "k_ns": ..., "k_psi": ..., "psi_d": ...}``; ``mode`` is required, the gains
+    default to :class:`NullSpaceGains`'s. A file without the key, or with ``"mode": "off"``, gives
+    ``("off", None)``: the paper's law.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, a ``null_space`` that is not an object, a missing or unknown mode, unknown
+        keys, booleans, non-finite numbers, ``k_ns <= 0`` or ``k_psi < 0`` (one line naming the
+        file and the key).
+    """
+    p, data = _read_json(path)
+    if NULL_SPACE_KEY not in data:
+        return "off", None
+    src = f"gains file {p}: {NULL_SPACE_KEY}"
+    ns = data[NULL_SPACE_KEY]
+    if not isinstance(ns, dict):
+        raise ConfigError(f"{src}: expected a JSON object with 'mode' and keys from "
+                          f"{[n for n, _ in NULL_SPACE_LAYOUT]}")
+    if "mode" not in ns:
+        raise ConfigError(f"{src}.mode: missing; expected one of {', '.join(map(repr, NULL_SPACE_MODES))}")
+    mode = check_mode(f"{src}.mode", ns["mode"], NULL_SPACE_MODES)
+    gains = NullSpaceGains.from_dict({k: v for k, v in ns.items() if k != "mode"}, source=src)
+    return (mode, gains) if mode != "off" else ("off", None)
+
+
+def null_space_to_dict(mode: str, gains: NullSpaceGains | None = None) -> dict:
+    """The ``"null_space"`` object of a gains file (what :func:`read_null_space` reads back).
+
+    ``mode`` ``"off"`` writes ``{"mode": "off"}``; otherwise the gains (default
+    :class:`NullSpaceGains`) as plain numbers.
+    """
+    mode = check_mode("null_space mode", mode, NULL_SPACE_MODES)
+    if mode == "off":
+        return {"mode": "off"}
+    gains = NullSpaceGains() if gains is None else gains
+    if not isinstance(gains, NullSpaceGains):
+        raise ConfigError(f"null-space gains: expected NullSpaceGains, got {type(gains).__name__}")
+    return {"mode": mode, **{name: float(getattr(gains, name)) for name, _ in NULL_SPACE_LAYOUT}}
 
 
 def load_gains(spec, controller: str = "robust"):

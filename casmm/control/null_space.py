@@ -1,10 +1,10 @@
 """The null-space (secondary-task) term: stabilise the self-motion the task-space laws leave free.
 
-Both laws act through ``B_ST^+ = J_jt^T``-shaped maps of a task-space force, which have no
-component in the 1-D null space of ``J_jt`` (4 joint rates ``nu``, 3 task coordinates). On the
-joint-space plant (6) that null space is real: the platform can spin about the wall contact
-while the tip keeps tracking (results/fidelity.md). This module adds, on option, a torque that
-acts only there (docs/control.md, "Null space"):
+Both laws act through ``B_ST^+ = J_jt^T T^-T``-shaped maps of a task-space force, which have no
+component along the null space of ``J_jt`` (4 joint rates ``nu``, 3 task coordinates, so one
+direction ``n(q)``, ``J_jt n = 0``). On the joint-space plant (6) that direction is real: the
+platform can spin about the wall contact while the tip keeps tracking (results/fidelity.md).
+This module adds, on option, a torque that acts only there (docs/control.md, "Null space"):
 
     J_bar = M_j^-1 J^T (J M_j^-1 J^T)^-1,    N = I - J_bar J           (Khatib's dynamically
     tau_ns = B_j^-1 N^T tau_0                                            consistent projector)
@@ -12,16 +12,26 @@ acts only there (docs/control.md, "Null space"):
 so that the task acceleration it causes, ``J M_j^-1 B_j tau_ns = J M_j^-1 N^T tau_0``, is zero
 for every ``tau_0`` (``B_j = I_4`` for this robot, eq. (6)). The secondary torque is
 
-* ``damp``:    ``tau_0 = -k_ns M_j N nu`` — damps the null-space velocity ``N nu`` at the rate
-  ``k_ns`` (1/s); ``N^T M_j N`` is symmetric positive semidefinite, so the term only removes
-  energy: its power is ``-k_ns (N nu)^T M_j (N nu) <= 0``;
-* ``heading``: ``tau_0 = -k_ns M_j N nu - k_psi wrap(theta - psi_d) c(q)``, with ``c^T nu =
-  theta'`` (row 3 of ``S``): a spring on the platform heading towards ``psi_d`` (default: the
-  heading at t = 0, the platform facing the wall as it started), through the null space only.
+* ``damp`` (recommended, :func:`recommended`): ``tau_0 = -k_ns M_j N nu``. Since
+  ``M_j^-1 N^T = N M_j^-1`` and ``N N = N``, it adds exactly ``-k_ns N nu`` to ``nu'``: the
+  null-space velocity ``N nu`` decays at the rate ``k_ns`` (1/s) as far as this term is
+  concerned, and its power is ``-k_ns (N nu)^T M_j (N nu) <= 0`` (it only removes energy);
+* ``heading``: ``tau_0 = -k_ns M_j N nu - k_psi sin(theta - psi_d) c(q)``, with ``c^T nu =
+  theta'`` (row 3 of ``S``): a spring of potential ``k_psi (1 - cos(theta - psi_d))`` on the
+  platform heading towards ``psi_d`` (default: the heading at t = 0, Table 5), through the null
+  space only. ``sin`` rather than a wrapped angle: smooth everywhere (a wrapped error jumps by
+  ``2 pi k_psi`` at ``theta - psi_d = pi``), the same near ``psi_d``.
 
 All terms use the controller's *nominal* model (``p``), like the laws themselves. ``J_jt``
-depends on the geometry alone, so the decoupling is exact on the true plant too; ``M_j`` is
-nominal, so on the perturbed plant the term leaks ``O(dM)`` into the task space.
+depends on the geometry alone (which Section 4 does not perturb), so ``n`` and the task part of
+the decoupling are those of the true plant; ``M_j`` is nominal, so on the perturbed plant the
+term leaks ``J (M_true^-1 - M^-1) N^T tau_0 = O(dM)`` into the task space.
+
+On the reduced model (14) (the ``task`` plant, which freezes the self-motion by (8),
+``nu = J^+ X'``) the term is *not* invisible: there ``B_T tau_ns = (N J^+)^T tau_0`` with
+``N J^+ = J^+ - J_bar``, which is zero only where ``M_j n`` is parallel to ``n``; for ``damp`` it
+is the dissipative task force ``-k_ns (J^+ - J_bar)^T M_j (J^+ - J_bar) X_T'``
+(:mod:`casmm.theory.null_space`, docs/theory.md "Null space").
 """
 
 from __future__ import annotations
@@ -30,58 +40,20 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from casmm.modes import NULL_SPACE_MODES, check_mode
 from casmm._linalg import spd_solve
-from casmm._validate import as_number
 from casmm.control.base import ControlOutput, Controller, ControlSignals
+from casmm.control.gains import NULL_SPACE_LAYOUT, NullSpaceGains
 from casmm.errors import ConfigError
+from casmm.modes import NULL_SPACE_MODES, check_mode
 
 __all__ = ["NullSpaceGains", "NullSpaceController", "with_null_space", "null_space_projector",
-           "null_space_torque", "NULL_SPACE_LAYOUT"]
+           "null_space_torque", "NULL_SPACE_LAYOUT", "RECOMMENDED", "recommended"]
 
-#: Entries the term appends to the runtime gain vector ``g`` (after the base law's): (name, size).
-NULL_SPACE_LAYOUT = (("k_ns", 1), ("k_psi", 1), ("psi_d", 1))
-
-
-@dataclass(frozen=True)
-class NullSpaceGains:
-    """Gains of the null-space term.
-
-    Attributes
-    ----------
-    k_ns : float
-        Damping rate of the null-space velocity (1/s), > 0.
-    k_psi : float
-        Heading stiffness (N m / rad), >= 0; used by ``heading`` only.
-    psi_d : float
-        Desired platform heading (rad); ``heading`` only. Default 0, the paper's initial heading
-        (Table 5); builders that know the scenario pass its initial heading.
-    """
-
-    k_ns: float = 5.0
-    k_psi: float = 20.0
-    psi_d: float = 0.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "k_ns", as_number("NullSpaceGains.k_ns", self.k_ns, positive=True))
-        object.__setattr__(self, "k_psi", as_number("NullSpaceGains.k_psi", self.k_psi, nonnegative=True))
-        object.__setattr__(self, "psi_d", as_number("NullSpaceGains.psi_d", self.psi_d))
-
-    def to_dict(self) -> dict:
-        return {name: [getattr(self, name)] for name, _ in NULL_SPACE_LAYOUT}
-
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "null_space") -> "NullSpaceGains":
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: expected a JSON object with keys {[n for n, _ in NULL_SPACE_LAYOUT]}")
-        unknown = set(data) - {n for n, _ in NULL_SPACE_LAYOUT}
-        if unknown:
-            raise ConfigError(f"{source}: unknown keys {sorted(unknown)}; expected a subset of "
-                              f"{[n for n, _ in NULL_SPACE_LAYOUT]}")
-        vals = {}
-        for k, v in data.items():
-            vals[k] = v[0] if isinstance(v, list) and len(v) == 1 else v
-        return cls(**vals)
+#: The recommended null-space term per controller: ``(mode, NullSpaceGains)``. ``damp`` with
+#: ``k_ns = 5`` for both laws: the smallest rate whose heading range stays within the task plant's
+#: 3.4 rad on conditions 1 and 2 while RMSE_p stays within 10 % of the run without the term
+#: (robust law; docs/control.md "Null space" has the sweep and the model-based exception).
+RECOMMENDED = {"robust": ("damp", NullSpaceGains(k_ns=5.0)), "model-based": ("damp", NullSpaceGains(k_ns=5.0))}
 
 
 @dataclass(frozen=True)
@@ -112,7 +84,7 @@ def null_space_torque(mode: str, q, nu, p, model, k_ns, k_psi=0, psi_d=0):
     if mode == "heading":
         c = model.S(q, p)[2, :].T                                # theta' = c^T nu
         e = q[2] - psi_d
-        tau0 = tau0 - k_psi * ca.atan2(ca.sin(e), ca.cos(e)) * c  # the shortest way back, not unwinding turns
+        tau0 = tau0 - k_psi * ca.sin(e) * c                       # smooth: potential k_psi (1 - cos e), no jump at pi
     return N.T @ tau0
 
 
@@ -163,6 +135,19 @@ class NullSpaceController(Controller):
 
     def describe(self) -> str:
         return f"{self.base.describe()} + null-space {self.mode} ({self.null_space_gains})"
+
+
+def recommended(controller_name: str) -> tuple[str, NullSpaceGains]:
+    """The recommended ``(mode, gains)`` of the null-space term for ``controller_name`` (:data:`RECOMMENDED`).
+
+    Raises
+    ------
+    ConfigError
+        For a controller name other than ``robust`` or ``model-based``.
+    """
+    if controller_name not in RECOMMENDED:
+        raise ConfigError(f"controller: expected one of {sorted(RECOMMENDED)}, got {controller_name!r}")
+    return RECOMMENDED[controller_name]
 
 
 def with_null_space(controller: Controller, mode: str = "off", gains: NullSpaceGains | None = None) -> Controller:

@@ -9,7 +9,9 @@ here, the same way for both kinds where the quantity exists in both:
 * :func:`platform_velocity` — ``(v, omega)``: measured in the engine, from the wheel rates in
   the CasADi runs (rolling holds there by construction);
 * :func:`torque_residuals` — the Fig. 11 check summarized: RMS of applied minus casmm's inverse
-  dynamics of the measured motion, in free motion and in contact.
+  dynamics of the measured motion, in free motion and in contact;
+* :func:`heading_deviation` — how far a run's platform heading strays from a reference run's (the
+  self-motion the null-space term removes, issue 12).
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from casmm.engine.result import EngineResult
 from casmm.loop import compute_metrics
 from casmm.params import RobotParams
 
-__all__ = ["validation_metrics", "platform_velocity", "torque_residuals", "FREE_MOTION_WINDOW", "EARLY_END",
-           "RESIDUAL_START"]
+__all__ = ["validation_metrics", "platform_velocity", "torque_residuals", "heading_deviation", "FREE_MOTION_WINDOW",
+           "EARLY_END", "RESIDUAL_START"]
 
 #: Free motion for the platform accelerations (s): after the saturated start (~0.5 s, plus the
 #: arm's settling) and before the tip reaches the wall (first contact ~2.92 s).
@@ -109,3 +111,35 @@ def torque_residuals(res: EngineResult, surface) -> dict:
     return {"free": np.sqrt(np.mean(r[free] ** 2, axis=0)).tolist() if free.any() else [np.nan] * 4,
             "contact": np.sqrt(np.mean(r[c] ** 2, axis=0)).tolist() if c.any() else [np.nan] * 4,
             "applied_free": np.sqrt(np.mean(res.tau[:-1][free] ** 2, axis=0)).tolist() if free.any() else [np.nan] * 4}
+
+
+def _heading(res) -> np.ndarray:
+    """The platform heading ``theta`` at the scenario sample time (engine runs: every ``stride``-th control step)."""
+    if isinstance(res, EngineResult):
+        return np.asarray(res.data["q"])[::res.stride, 2]
+    return np.asarray(res.q)[:, 2]
+
+
+def heading_deviation(res, reference) -> dict:
+    """RMS and largest ``|theta(t_k) - theta_ref(t_k)|`` (rad) over the samples both runs have.
+
+    With the paper's task plant (14) as ``reference`` this measures the self-motion: (14) has no
+    null space, so its heading is the one the task itself asks for, and ``heading_range`` alone
+    cannot tell a platform that turns with the task from one that also spins about it.
+
+    Parameters
+    ----------
+    res, reference : EngineResult or SimResult
+        Runs of the same scenario (compared at the scenario's sample time, up to the shorter).
+
+    Returns
+    -------
+    dict
+        ``rms_heading_deviation`` and ``max_heading_deviation`` (rad).
+    """
+    th, ref = _heading(res), _heading(reference)
+    n = min(len(th), len(ref))
+    if n == 0:
+        return {"rms_heading_deviation": float("nan"), "max_heading_deviation": float("nan")}
+    d = th[:n] - ref[:n]
+    return {"rms_heading_deviation": float(np.sqrt(np.mean(d ** 2))), "max_heading_deviation": float(np.abs(d).max())}

@@ -31,7 +31,10 @@ import casadi as ca
 import numpy as np
 
 from casmm.control import make_controller
+from casmm.control.base import Controller
 from casmm.control.function import check_controller, check_scenario
+from casmm.control.gains import NULL_SPACE_LAYOUT
+from casmm.control.null_space import NullSpaceController, with_null_space
 from casmm.errors import ConfigError, ExportError
 from casmm.export.c_templates import CMAKELISTS, EXPORT_C, EXPORT_H, HARNESS_C, MAKEFILE, README_MD
 from casmm.loop.integrate import first_divergence
@@ -252,11 +255,44 @@ def _build(folder: Path, compiler: str | None) -> str:
     return log
 
 
+def _controller_for_export(controller, gains, null_space: str, null_space_gains) -> Controller:
+    """The controller to export: by name or object, with ``gains`` (the base law's) and the null-space term.
+
+    A :class:`~casmm.control.null_space.NullSpaceController` given with ``gains`` is rebuilt around
+    its base law with those gains (its mode and term gains kept): its own constructor takes a base
+    controller, not a gains record.
+    """
+    if isinstance(controller, str):
+        ctrl = make_controller(controller, gains)
+    else:
+        check_controller(controller, ExportError)
+        if gains is None:
+            ctrl = controller
+        elif isinstance(controller, NullSpaceController):
+            ctrl = NullSpaceController(type(controller.base)(gains), controller.mode, controller.null_space_gains)
+        else:
+            ctrl = type(controller)(gains)
+    if null_space != "off" and isinstance(ctrl, NullSpaceController):
+        raise ConfigError(f"null_space: the controller already has the null-space term ({ctrl.mode}); pass "
+                          "its base law, or null_space='off'")
+    return with_null_space(ctrl, null_space, null_space_gains)
+
+
+def _null_space_record(ctrl) -> dict:
+    """The manifest's ``controller.null_space``: the term's mode and gains (``off``: the paper's law)."""
+    if not isinstance(ctrl, NullSpaceController):
+        return {"mode": "off", "gains": None}
+    return {"mode": ctrl.mode, "gains": ctrl.null_space_gains.to_dict(), "base_class": type(ctrl.base).__name__,
+            "gain_vector_entries": [f"{n}[0]" for n, _ in NULL_SPACE_LAYOUT],
+            "law": "tau = tau_base + N^T tau_0, N = I - J_bar J_jt, J_bar = M_j^-1 J^T (J M_j^-1 J^T)^-1 "
+                   "(casmm.control.null_space, docs/control.md 'Null space')"}
+
+
 def export(out, *, controller="robust", gains=None, plant: str = "task", steps: int | None = None,
            scenario: Scenario | None = None, params: RobotParams | None = None, dt: float | None = None,
            substeps: int = 1, delay: int = 0, filter_tau: float | None = None, contact: str = "rigid",
            wall=(0.0, 0.0), build: bool = False, compiler: str | None = None,
-           reference: bool = True) -> ExportResult:
+           reference: bool = True, null_space: str = "off", null_space_gains=None) -> ExportResult:
     """Write a self-contained C export into the folder ``out`` (see docs/export.md).
 
     Everything is written into a temporary sibling folder and renamed into
@@ -289,6 +325,12 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
         ``CC`` for ``build``.
     reference : bool
         Run the Python reference closed loop and write ``data/`` (needed by ``make check``).
+    null_space : {"off", "damp", "heading"}
+        Add the null-space term (:func:`casmm.control.null_space.with_null_space`) to the law;
+        its gains follow the base law's in the exported ``g`` (``gain_names``). ``off`` exports the
+        controller as given (which may already carry the term).
+    null_space_gains : NullSpaceGains, optional
+        The term's gains (default :class:`~casmm.control.gains.NullSpaceGains`).
 
     Raises
     ------
@@ -297,14 +339,10 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
     """
     from casmm import __version__
 
-    if isinstance(controller, str):
-        try:
-            ctrl = make_controller(controller, gains)
-        except ValueError as exc:
-            raise ExportError(str(exc)) from None
-    else:
-        check_controller(controller, ExportError)
-        ctrl = controller if gains is None else type(controller)(gains)
+    try:
+        ctrl = _controller_for_export(controller, gains, null_space, null_space_gains)
+    except ValueError as exc:  # ConfigError included: a bad controller option is a bad export option
+        raise ExportError(str(exc)) from None
     scenario = scenario or Scenario.paper(1)
     check_scenario(scenario, ExportError)
     try:
@@ -385,6 +423,7 @@ def _manifest(loop, ctrl, scenario, functions, inp, x0, n_steps, stamp, ref_metr
         "python": sys.version.split()[0],
         "platform": f"{sys.platform}-{platform.machine()}",
         "controller": {"name": ctrl.name, "class": type(ctrl).__name__, "gains": ctrl.gains.to_dict(),
+                       "null_space": _null_space_record(ctrl),
                        "gain_names": list(ctrl.gain_names), "gain_vector": inp["g"].tolist(), "n_xc": ctrl.n_xc,
                        "state_rule": "forward Euler at the sample rate: e0(k+1) = e0(k) + dt * xc_dot(k) "
                                      "(robust: xc_dot = u_d(t_k) - u(q_k), eq. (15))"},

@@ -22,7 +22,7 @@ from casmm.loop.continuous import (BACKENDS, CONTACT_MODES, FORCE_MEASUREMENTS, 
 from casmm.loop.inputs import INPUT_NAMES, input_symbols, pack_inputs
 from casmm.loop.integrate import (DIVERGENCE_LIMIT, RK4_REAL_LIMIT, diverged_rows, first_divergence,
                                   onset_projection, rk4_stability_factor, rk4_substeps)
-from casmm.loop.metrics import METRIC_KEYS, PAPER_TABLE6, compute_metrics
+from casmm.loop.metrics import METRIC_KEYS, PAPER_TABLE6, SELF_MOTION_KEYS, compute_metrics
 from casmm.loop.plant import PLANTS, JointPlant, Plant, TaskPlant, compliant_wall_force, make_plant
 from casmm.loop.sampled import (CONTACT_MODELS, MAX_DELAY, SampledLoop, plant_measure_function, plant_step_function,
                                 result_from_arrays)
@@ -34,4 +34,4 @@ __all__ = ["ClosedLoop", "SimOptions", "SimResult", "simulate", "SampledLoop", "
            "rk4_substeps", "onset_projection", "diverged_rows", "first_divergence", "INPUT_NAMES", "input_symbols",
            "pack_inputs", "compliant_wall_force", "plant_step_function", "plant_measure_function",
            "result_from_arrays", "PLANTS", "Plant", "TaskPlant", "JointPlant", "make_plant", "compute_metrics",
-           "METRIC_KEYS", "PAPER_TABLE6"]
+           "METRIC_KEYS", "PAPER_TABLE6", "SELF_MOTION_KEYS"]

@@ -11,17 +11,34 @@ Plus what the paper reports in the text (max |e_lambda| in contact < 0.017,
 max |A_v q'| < 3e-16, the holonomic constraint in contact) and what a user
 should check before trusting a run (penetration while free, the gap the
 contact onset had to close, number of contact switches, peak torques).
+
+And the self-motion the task-space laws leave free on the joint plant (6) (issue 12,
+:data:`SELF_MOTION_KEYS`, docs/control.md "Null space"):
+
+* ``heading_range`` (rad): ``max theta - min theta`` of the platform heading ``q[:, 2]``;
+* ``max_null_speed`` (rad/s): ``max_k |(I - J^+ J) nu_k|``, the Euclidean norm of the part of
+  the joint rates ``nu`` (eq. (6)) that moves no task coordinate, ``J = J_jt`` (eq. (7)).
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-__all__ = ["compute_metrics", "METRIC_KEYS", "PAPER_TABLE6"]
+from casmm.model import model_functions
+from casmm.params import RobotParams
+
+__all__ = ["compute_metrics", "self_motion_metrics", "null_speed", "METRIC_KEYS", "SELF_MOTION_KEYS",
+           "PAPER_TABLE6"]
 
 #: Keys printed by ``casmm simulate --json`` (issue contract), in order.
 METRIC_KEYS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec",
                "max_force_err", "max_nonholonomic", "wall_s")
+
+#: The self-motion signals (issue 12) printed by ``simulate --json`` / ``engine --json`` next to
+#: :data:`METRIC_KEYS`; kept apart so table6.csv and summary.json keep their columns.
+SELF_MOTION_KEYS = ("heading_range", "max_null_speed")
 
 #: Table 6 as published: (controller, condition) -> metric values.
 PAPER_TABLE6 = {
@@ -36,8 +53,72 @@ PAPER_TABLE6 = {
 }
 
 
+@functools.lru_cache(maxsize=8)
+def _mapped_jacobian(n: int):
+    """``J_jt`` mapped over ``n`` samples (building the map costs more than evaluating it)."""
+    return model_functions().J_jt.map(n)
+
+
+def null_speed(q, nu) -> np.ndarray:
+    """``|(I - J^+ J) nu_k|`` per sample (rad/s): the speed of the joint motion no task coordinate sees.
+
+    ``J = J_jt(q_k)`` (eq. (7)) is evaluated by one mapped CasADi Function over the run with the
+    paper's geometry (:meth:`RobotParams.paper`). ``J_jt`` depends on the geometry alone (``d``,
+    ``l``, ``r_w``, ``l_2``), which the Section 4 disturbance does not perturb (it varies masses
+    and frictions only), so the result is that of the true plant on both test conditions.
+    ``I - J^+ J`` is the *Euclidean* (orthogonal) projector onto the null space of ``J``, not the
+    dynamically consistent ``N`` the controller uses (casmm.control.null_space): a metric should
+    not depend on a mass model.
+
+    Parameters
+    ----------
+    q : array (n, 5)
+        Configurations ``[x, y, theta, theta1, theta2]``.
+    nu : array (n, 4)
+        Joint rates ``[thL', thR', th1', th2']``.
+
+    Returns
+    -------
+    numpy.ndarray (n,)
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    nu = np.atleast_2d(np.asarray(nu, dtype=float))
+    n = q.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    J = np.asarray(_mapped_jacobian(n)(q.T, RobotParams.paper().vector()))           # 3 x 4n
+    J = J.reshape(3, n, 4).transpose(1, 0, 2)                                        # n x 3 x 4
+    # full rank: I - J^+ J = c c^T / |c|^2 with c the generalised cross product of J's rows
+    # (c_i = (-1)^i det(J without column i), J c = 0); a (near-)singular J falls back to pinv
+    cof = np.stack([(-1) ** i * np.linalg.det(J[:, :, [j for j in range(4) if j != i]]) for i in range(4)], axis=1)
+    norm = np.linalg.norm(cof, axis=1)
+    out = np.empty(n)
+    full = norm > 1e-9 * np.linalg.norm(J, axis=(1, 2)) ** 3
+    out[full] = np.abs(np.einsum("ni,ni->n", cof[full], nu[full])) / norm[full]
+    if (~full).any():
+        Js = J[~full]
+        out[~full] = np.linalg.norm(nu[~full] - np.einsum("nij,nj->ni", np.linalg.pinv(Js) @ Js, nu[~full]), axis=1)
+    return out
+
+
+def self_motion_metrics(q, nu) -> dict:
+    """``heading_range`` (rad) and ``max_null_speed`` (rad/s) of a run, :data:`SELF_MOTION_KEYS`.
+
+    ``heading_range = max(q[:, 2]) - min(q[:, 2])`` (the heading is continuous in every loop; the
+    engine logs it unwrapped); ``max_null_speed = max_k`` :func:`null_speed`.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    if q.shape[0] == 0:
+        return {"heading_range": 0.0, "max_null_speed": 0.0}
+    return {"heading_range": float(np.ptp(q[:, 2])), "max_null_speed": float(null_speed(q, nu).max())}
+
+
 def compute_metrics(res) -> dict:
-    """All metrics of a :class:`~casmm.loop.continuous.SimResult` (or any record with the same fields) as a flat dict of floats."""
+    """All metrics of a :class:`~casmm.loop.continuous.SimResult` (or any record with the same fields) as a flat dict of floats.
+
+    A record with ``q`` and ``nu`` (the continuous and sampled loops' results, the engine's) also
+    gets :data:`SELF_MOTION_KEYS` (:func:`self_motion_metrics`).
+    """
     X, Xd = res.X_T, res.X_d
     err = Xd - X
     rmse = np.sqrt(np.mean(err ** 2, axis=0))          # X_T order (y, z, x)
@@ -68,4 +149,9 @@ def compute_metrics(res) -> dict:
     for i, name in enumerate(("tauL", "tauR", "tau1", "tau2")):
         out[f"peak_{name}"] = float(np.abs(tau[:, i]).max())
     out["peak_tau"] = float(np.abs(tau).max())
+    try:
+        q, nu = res.q, res.nu
+    except (AttributeError, KeyError):  # a record without the configuration (engine views raise KeyError)
+        return out
+    out.update(self_motion_metrics(q, nu))
     return out

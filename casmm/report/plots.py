@@ -17,7 +17,8 @@ import numpy as np  # noqa: E402
 
 from casmm.store import atomic_write_bytes  # noqa: E402
 
-__all__ = ["fig_tracking", "fig_constraints", "fig_inputs", "fig_left_wheel", "save_paper_figures", "save_figure"]
+__all__ = ["fig_tracking", "fig_constraints", "fig_inputs", "fig_left_wheel", "save_paper_figures", "save_figure",
+           "fig_self_motion", "save_self_motion_figure", "SELF_MOTION_LINES"]
 
 _AXES = (("X^w", 2), ("Y^w", 0), ("Z^w", 1))  # world axis label, index in X_T = (y, z, x)
 
@@ -104,6 +105,45 @@ def save_paper_figures(runs: dict, out) -> list[Path]:
             "fig5_inputs.png": fig_inputs(res, "Robust controller, condition 1"),
             "fig6_left_wheel.png": fig_left_wheel(runs)}
     return [save_figure(fig, out / name, dpi=110) for name, fig in figs.items()]
+
+
+#: The lines of each panel of :func:`fig_self_motion`: (plant, null-space mode) -> (label, style).
+SELF_MOTION_LINES = {("task", "off"): ("task plant (14), no term", {"color": "k", "ls": "--", "lw": 1.3}),
+                     ("joint", "off"): ("joint plant (6), no term", {"color": "C3", "lw": 1.0}),
+                     ("joint", "damp"): ("joint plant, --null-space damp", {"color": "C0", "lw": 1.1}),
+                     ("joint", "heading"): ("joint plant, --null-space heading", {"color": "C2", "lw": 1.1})}
+
+
+def fig_self_motion(headings: dict):
+    """Platform heading vs time with and without the null-space term, one panel per (controller, condition).
+
+    Parameters
+    ----------
+    headings : dict
+        ``(controller, condition, plant, null-space mode) -> (t, theta)``; the keys of
+        :data:`SELF_MOTION_LINES` are drawn where present. Robust condition 1 is the first panel.
+    """
+    panels = sorted({(c, k) for c, k, _, _ in headings}, key=lambda ck: (ck[0] != "robust", ck[0], ck[1]))
+    ncol = 2 if len(panels) > 1 else 1
+    nrow = -(-len(panels) // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(5.5 * ncol, 3.6 * nrow), sharex=True, squeeze=False)
+    for a, (ctrl, cond) in zip(ax.flat, panels):
+        for (plant, mode), (label, style) in SELF_MOTION_LINES.items():
+            run = headings.get((ctrl, cond, plant, mode))
+            if run is not None:
+                a.plot(run[0], run[1], label=label, **style)
+        a.set_title(f"{ctrl}, condition {cond}", fontsize=10)
+        a.set_ylabel(r"heading $\theta$ (rad)")
+        a.grid(alpha=0.3)
+    for a in ax.flat[len(panels):]:
+        a.set_visible(False)
+    ax.flat[0].legend(fontsize=7)
+    return _finish(fig, ax[-1], "Self-motion: platform heading with and without the null-space term")
+
+
+def save_self_motion_figure(headings: dict, out) -> Path:
+    """Write ``fig_self_motion.png`` (:func:`fig_self_motion`) into ``out``; returns its path."""
+    return save_figure(fig_self_motion(headings), Path(out) / "fig_self_motion.png", dpi=110)
 
 
 def save_figure(fig, path, **savefig_kwargs) -> Path:

@@ -17,6 +17,29 @@ def _ratio_range(m, paper, keys):
     return min(rs), max(rs)
 
 
+def _null_space_bullets(w, F: dict, NS: dict) -> None:
+    """The null-space term's bullet of the fidelity section (numbers from fidelity.md's second table)."""
+    tt, tj = F.get(("robust", 1, "task", "scheduled")), F.get(("robust", 1, "joint", "scheduled"))
+    d1, h1 = NS.get(("robust", 1, "damp")), NS.get(("robust", 1, "heading"))
+    if not (tt and tj and d1):
+        return
+    line = (f"- **The null-space term removes it.** `casmm simulate --plant joint --null-space damp` adds a torque "
+            "through the dynamically consistent null-space projector of (6) (docs/control.md, \"Null space\"): "
+            f"the heading range drops from {tj['heading_range']:.1f} to {d1['heading_range']:.2f} rad (task plant "
+            f"{tt['heading_range']:.2f} rad), the energy from {tj['tec']:.0f} to {d1['tec']:.0f} J, with RMSE_p "
+            f"({d1['rmse_x']:.4f}, {d1['rmse_y']:.4f}, {d1['rmse_z']:.4f}) m and RMSE_f {d1['rmse_f']:.1e} N "
+            f"(without: {tj['rmse_f']:.1e} N); simulated, robust law, condition 1.")
+    if h1:
+        line += (f" `heading` (plus a spring towards the heading at t = 0): {h1['heading_range']:.2f} rad, TEC "
+                 f"{h1['tec']:.0f} J.")
+    d2 = NS.get(("robust", 2, "damp"))
+    if d2:
+        line += (f" Condition 2, damp: {d2['heading_range']:.2f} rad, TEC {d2['tec']:.0f} J (RK4 x{d2['substeps']}). "
+                 "Every row, the model-based law's too, is in `fidelity.md`; the heading over time in "
+                 "`fig_self_motion.png`.")
+    w(line)
+
+
 def results_readme(s: dict) -> str:
     """Markdown for results/README.md from the summary of :func:`casmm.report.reproduce.reproduce`."""
     M, F = s["metrics"], s["fidelity"]
@@ -30,7 +53,9 @@ def results_readme(s: dict) -> str:
     w("studies in `studies/`); nothing is edited by hand. Benchmarks (`results/benchmarks.md`) come from")
     w("`make bench`.")
     w("")
-    w(f"Backend of this run: `{s['backend']}`; the four Table 6 runs plus the 16 fidelity/contact runs took "
+    NS = s.get("null_space") or {}
+    ns_runs = f" and the {len(NS)} null-space-term runs" if NS else ""
+    w(f"Backend of this run: `{s['backend']}`; the four Table 6 runs plus the 16 fidelity/contact runs{ns_runs} took "
       f"{s['wall_s']:.1f} s in total.")
     w("")
     w("| file | produced by | content |")
@@ -38,7 +63,10 @@ def results_readme(s: dict) -> str:
     w("| `table6.md`, `table6.csv` | `casmm reproduce` | Table 6, both controllers × both conditions, next to the "
       "published values and the ratio |")
     w("| `fig3_tracking.png` … `fig6_left_wheel.png` | `casmm reproduce` | Figures 3-6 of the paper, regenerated |")
-    w("| `fidelity.md` | `casmm reproduce` | task vs joint plant, scheduled vs unilateral contact |")
+    w("| `fidelity.md` | `casmm reproduce` | task vs joint plant, scheduled vs unilateral contact; the joint plant "
+      "with the null-space term (`--null-space damp`, `heading`) |")
+    w("| `fig_self_motion.png` | `casmm reproduce` | platform heading vs time: task plant, joint plant without and "
+      "with the null-space term (`casmm simulate --plant joint --null-space damp`), both controllers and conditions |")
     w("| `trajectory_continuity.md` | `casmm reproduce` | where Table 3 is not C1 |")
     w("| `model_report.txt` | `casmm reproduce` (`casmm report`) | model readings, M(q0), initial tip |")
     w("| `summary.json` | `casmm reproduce` | the Table 6 metrics as JSON |")
@@ -140,6 +168,7 @@ def results_readme(s: dict) -> str:
           "a closed-loop eigenvalue near −2980 1/s (m_2(t) = m_2(1 + 0.8 sin 2t) is at 44 % of nominal there, "
           "so the task-space inertia the wall-normal gain k3 = 468 acts on is light) leaves RK4's stability region; the simulator says so and 2 sub-steps "
           f"fix it (RMSE_p X^w {jc2['rmse_x']:.4f} m).")
+    _null_space_bullets(w, F, NS)
     u1 = F.get(("robust", 1, "task", "unilateral"))
     if u1:
         w(f"- **Unilateral contact** starts when the tip reaches the wall ({u1['contact_start']:.3f} s, before T1, "

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from casmm.control import make_controller
+from casmm.control.gains import NullSpaceGains
+from casmm.control.null_space import with_null_space
 from casmm.loop import METRIC_KEYS, PAPER_TABLE6, ClosedLoop, SimOptions, SimResult
 from casmm.scenario import Scenario, continuity_report, format_continuity_report
 from casmm.store import ArrayCache, atomic_write_text, digest
@@ -43,14 +45,19 @@ class Case:
     plant: str = "task"
     contact: str = "scheduled"
     substeps: int = 1
+    null_space: str = "off"
 
     @property
     def label(self) -> str:
-        return f"{self.controller}/c{self.condition}/{self.plant}/{self.contact}/rk4x{self.substeps}"
+        ns = "" if self.null_space == "off" else f"/ns-{self.null_space}"
+        return f"{self.controller}/c{self.condition}/{self.plant}/{self.contact}/rk4x{self.substeps}{ns}"
 
 
 def _loop(case: Case) -> ClosedLoop:
-    return ClosedLoop(make_controller(case.controller), Scenario.paper(case.condition),
+    sc = Scenario.paper(case.condition)
+    # the term's desired heading: the scenario's at t = 0 (docs/control.md, "Null space"); off: the paper's law
+    ns_gains = NullSpaceGains(psi_d=float(sc.initial.theta)) if case.null_space != "off" else None
+    return ClosedLoop(with_null_space(make_controller(case.controller), case.null_space, ns_gains), sc,
                       SimOptions(plant=case.plant, contact=case.contact, substeps=case.substeps))
 
 
@@ -130,11 +137,12 @@ def reproduce(out, backend: str | None = None, log=print, cache_dir=None) -> dic
     -------
     dict
         ``backend``, ``metrics[(controller, condition)]``, ``fidelity[(controller, condition, plant,
-        contact)]`` and ``wall_s``: what results/README.md is written from.
+        contact)]``, ``null_space[(controller, condition, mode)]`` (joint plant, scheduled contact) and
+        ``wall_s``: what results/README.md is written from.
     """
     from casmm.compiled import compiler_available
     from casmm.report.model_report import model_report
-    from casmm.report.plots import save_paper_figures
+    from casmm.report.plots import save_paper_figures, save_self_motion_figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -151,9 +159,12 @@ def reproduce(out, backend: str | None = None, log=print, cache_dir=None) -> dic
     runs, metrics = _table6_runs(backend, cache, log)
     _write_table6(out, metrics, backend)
     save_paper_figures(runs, out)
-    fid = _fidelity(out, backend, cache, log)
+    headings = {}
+    fid = _fidelity(out, backend, cache, log, headings)
+    ns = _null_space_rows(out, backend, cache, log, fid, headings)
+    save_self_motion_figure(headings, out)
 
-    summary.update(metrics=metrics, fidelity=fid, wall_s=time.perf_counter() - t_start)
+    summary.update(metrics=metrics, fidelity=fid, null_space=ns, wall_s=time.perf_counter() - t_start)
     _write_readme(out, summary)
     atomic_write_text(out / "summary.json", json.dumps(
         {"backend": backend, "table6": {f"{c}/{k}": {kk: metrics[(c, k)][kk] for kk in METRIC_KEYS}
@@ -208,10 +219,11 @@ _FIDELITY_HEADER = ["controller", "cond.", "plant", "contact", "RK4 substeps", "
                     "contact start (s)", "contact switches", "peak |τ|", "heading range (rad)", "note"]
 
 
-def _fidelity(out: Path, backend: str, cache: Path, log) -> dict:
+def _fidelity(out: Path, backend: str, cache: Path, log, headings: dict | None = None) -> dict:
     """The 16 fidelity/contact runs into fidelity.md; returns their metrics by (ctrl, cond, plant, contact).
 
-    RK4 sub-steps are raised (1, 2, 4) only when a run diverges; the note says why.
+    RK4 sub-steps are raised (1, 2, 4) only when a run diverges; the note says why. ``headings``
+    (if given) receives ``(t, theta)`` of each scheduled-contact run by (ctrl, cond, plant, "off").
     """
     fid_cases = [Case(c, k, pl, ct, 1) for c in ("robust", "model-based") for k in (1, 2)
                  for pl in ("task", "joint") for ct in ("scheduled", "unilateral")]
@@ -232,7 +244,10 @@ def _fidelity(out: Path, backend: str, cache: Path, log) -> dict:
             continue
         m = res.metrics()
         m["heading_drift"] = float(np.ptp(res.q[:, 2]))
+        m["substeps"] = sub
         fid[(case.controller, case.condition, case.plant, case.contact)] = m
+        if headings is not None and case.contact == "scheduled":
+            headings[(case.controller, case.condition, case.plant, "off")] = (res.t, res.q[:, 2].copy())
         fid_rows.append([case.controller, str(case.condition), case.plant, case.contact, f"x{sub}"]
                         + [m[k] for k in ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tec")]
                         + [m[k] for k in _FIDELITY_EXTRA] + [m["heading_drift"]] + ([note] if note else [""]))
@@ -245,6 +260,82 @@ def _fidelity(out: Path, backend: str, cache: Path, log) -> dict:
         "released when λ_h < 0. RK4 substeps are raised only when 1 ms diverges (the note says why).\n\n"
         + _md_table(_FIDELITY_HEADER, fid_rows) + "\n")
     return fid
+
+
+#: The null-space term's rows of fidelity.md (joint plant, scheduled contact), after the reference rows.
+NULL_SPACE_ROW_MODES = ("damp", "heading")
+_NULL_SPACE_HEADER = ["controller", "cond.", "plant", "null space", "RK4 substeps", "heading range (rad)",
+                      "max null speed (rad/s)", "RMSE X", "RMSE Y", "RMSE Z", "RMSE_f", "TEC", "note"]
+_NULL_SPACE_KEYS = ("heading_range", "max_null_speed", "rmse_x", "rmse_y", "rmse_z", "rmse_f", "tec")
+
+
+def _run_stable(case: Case, backend: str, cache: Path, log):
+    """``(result, substeps, note)`` of ``case`` at the fewest RK4 sub-steps (1, 2, 4) that neither diverge nor
+    amplify a damped mode (:meth:`ClosedLoop.stability` every 100 steps); ``(None, None, note)`` if none does.
+
+    A run can stay finite while RK4 amplifies its stiffest mode (a bounded chatter that multiplies TEC):
+    with the null-space term that happens on the joint plant in condition 2, so these rows check it.
+    """
+    from casmm.theory.synthesis.problem import RK4_FACTOR_TOL
+
+    note = ""
+    for sub in (1, 2, 4):
+        loop = _loop(Case(case.controller, case.condition, case.plant, case.contact, sub, case.null_space))
+        try:
+            res = run_cached(loop, backend, cache)
+        except FloatingPointError as exc:
+            note = f"diverges at rk4x{sub}: {str(exc).split('; ')[1] if '; ' in str(exc) else exc}"
+            log(f"  {case.label}: {note}")
+            continue
+        st = loop.stability(res, every=100)
+        if st["max_rk4_factor"] <= 1 + RK4_FACTOR_TOL:
+            return res, sub, note
+        note = (f"RK4 unstable at rk4x{sub}: closed-loop eigenvalue {st['eig'].real:.4g} 1/s at t = {st['t']:g} s "
+                f"gives |R(lambda h)| = {st['max_rk4_factor']:.3g} > 1")
+        log(f"  {case.label}: {note}")
+    return None, None, note
+
+
+def _null_space_rows(out: Path, backend: str, cache: Path, log, fid: dict, headings: dict | None = None) -> dict:
+    """The joint plant with the null-space term (both controllers, conditions 1 and 2, ``damp`` and
+    ``heading``) appended to fidelity.md below its table, each (controller, condition) next to the
+    term-free task and joint rows of :func:`_fidelity`; returns the metrics by (ctrl, cond, mode).
+    """
+    rows, ns = [], {}
+    for ctrl in ("robust", "model-based"):
+        for cond in (1, 2):
+            for plant in ("task", "joint"):
+                m = fid.get((ctrl, cond, plant, "scheduled"))
+                if m is not None:
+                    rows.append([ctrl, str(cond), plant, "off", f"x{m['substeps']}"]
+                                + [m[k] for k in _NULL_SPACE_KEYS] + [""])
+            for mode in NULL_SPACE_ROW_MODES:
+                case = Case(ctrl, cond, "joint", "scheduled", 1, mode)
+                res, sub, note = _run_stable(case, backend, cache, log)
+                if res is None:
+                    rows.append([ctrl, str(cond), "joint", mode, "—"] + ["—"] * len(_NULL_SPACE_KEYS) + [note])
+                    continue
+                m = res.metrics()
+                m["substeps"] = sub
+                ns[(ctrl, cond, mode)] = m
+                if headings is not None:
+                    headings[(ctrl, cond, "joint", mode)] = (res.t, res.q[:, 2].copy())
+                rows.append([ctrl, str(cond), "joint", mode, f"x{sub}"] + [m[k] for k in _NULL_SPACE_KEYS] + [note])
+                used = Case(ctrl, cond, "joint", "scheduled", sub, mode)
+                log(f"  {used.label:45s} heading_range={m['heading_range']:.3f}")
+    text, g = (out / "fidelity.md").read_text(), NullSpaceGains()
+    atomic_write_text(
+        out / "fidelity.md",
+        text + "\n## Joint plant with the null-space term\n\nGenerated by `casmm reproduce` (`casmm simulate --plant "
+        "joint --null-space damp|heading`; docs/control.md, \"Null space\"). The term acts through the dynamically "
+        f"consistent null-space projector of (6), gains `NullSpaceGains()` (k_ns = {g.k_ns:g} 1/s, k_psi = "
+        f"{g.k_psi:g} N m/rad), desired heading ψ_d = the heading at t = 0. Each controller and condition is "
+        "shown next to its task- and joint-plant rows without the term (scheduled contact, from the table "
+        "above). heading range = max θ − min θ; max null speed = max_k |(I − J⁺J) ν_k| (casmm.loop.metrics). "
+        "RK4 sub-steps are raised when 1 ms diverges or amplifies a damped closed-loop mode (the note says "
+        "which).\n\n"
+        + _md_table(_NULL_SPACE_HEADER, rows) + "\n")
+    return ns
 
 
 def _csv_text(rows: list[dict]) -> str:

@@ -8,6 +8,7 @@ Layout (each module's docstring says what it owns):
 ``bounds``            rho, N_d, the M_ST eigenvalues (sampled + IPOPT), sigma, (29), (28), S_D
 ``trajectory_check``  V, V' along a simulated run against (32), (37), (38)
 ``sampled_data``      the sampled-data loop on a chip: rate limit, force-loop poles, compliant walls
+``null_space``        the null-space term: the self-motion's decay and ISS bound, the term on (14), the joint rate limit
 ``certificates/``     the contract (base), the registry, ``analytic``, ``sdp``, ``linear-exact`` (funnel)
 ``verify``            everything ``casmm verify`` reports
 ``synthesis/``        the synthesis problem, bound-driven and tracking searches
@@ -23,6 +24,8 @@ from casmm.theory.certificates import (CERTIFICATES, Certificate, CertificateInp
                                        certificate_sdp, decrease_check, ltv_family, reference_jumps, run_certificate,
                                        sdp_decrease_lmi)
 from casmm.theory.error_model import ErrorModel, error_model, gain_inputs, initial_z, u_error_gain
+from casmm.theory.null_space import (decay_bound, joint_velocity_loop_path, null_space_function,
+                                     null_space_trace, reduced_model_force_function)
 from casmm.theory.region import COS_THETA2_MIN, DEFAULT_DELTA, ConfigurationRegion, ErrorSystem
 from casmm.theory.runs import closed_loop, reference_run, run_for_region
 from casmm.theory.synthesis import (OBJECTIVES, RK4_FACTOR_TOL, RobotProblem, TuneResult, gains_from_log,
@@ -40,4 +43,6 @@ __all__ = ["Estimate", "ErrorModel", "ConfigurationRegion", "BoundCurves", "Traj
            "run_certificate", "decrease_check", "certificate_analytic", "certificate_sdp", "certificate_linear_exact",
            "sdp_decrease_lmi", "ltv_family", "reference_jumps", "verify",
            "RobotProblem", "TuneResult", "tune_bound", "tune_tracking", "pareto_front", "tracking_objective",
-           "gains_from_vector", "gains_to_log", "gains_from_log", "OBJECTIVES", "RK4_FACTOR_TOL"]
+           "gains_from_vector", "gains_to_log", "gains_from_log", "OBJECTIVES", "RK4_FACTOR_TOL",
+           "null_space_function", "null_space_trace", "decay_bound", "reduced_model_force_function",
+           "joint_velocity_loop_path"]

@@ -67,3 +67,68 @@ def test_progress_printer(capsys):
     assert progress_printer("tune", quiet=True) is None
     progress_printer("tune", quiet=False)("step 1")
     assert capsys.readouterr().err == "casmm tune: step 1\n"
+
+
+# ------------------------------------------------------------------------------- null-space option
+
+def _ns_args(null_space=None, k_ns=None, k_psi=None):
+    import argparse
+
+    return argparse.Namespace(null_space=null_space, k_ns=k_ns, k_psi=k_psi)
+
+
+def _ns_file(tmp_path, section):
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps({"gains": Gains.paper().to_dict(), "null_space": section}))
+    return str(f)
+
+
+def test_null_space_default_is_off_and_the_option_selects_the_term():
+    from casmm.commands._common import null_space_from_options
+    from casmm.control.gains import NullSpaceGains
+    from casmm.scenario import Scenario
+
+    sc = Scenario.paper(1)
+    assert null_space_from_options(_ns_args(), None, sc) == ("off", None)
+    assert null_space_from_options(_ns_args(), "paper", sc) == ("off", None)
+    mode, gains = null_space_from_options(_ns_args("damp"), None, sc)
+    assert mode == "damp" and gains == NullSpaceGains(psi_d=sc.initial.theta)   # psi_d: the heading at t = 0
+    mode, gains = null_space_from_options(_ns_args("heading", k_ns=2.0, k_psi=0.0), None, sc)
+    assert (mode, gains.k_ns, gains.k_psi) == ("heading", 2.0, 0.0)
+
+
+def test_null_space_section_of_the_gains_file_is_the_default_and_the_option_wins(tmp_path):
+    from casmm.commands._common import null_space_from_options
+    from casmm.control.gains import NullSpaceGains
+    from casmm.scenario import Scenario
+
+    sc = Scenario.paper(1)
+    spec = _ns_file(tmp_path, {"mode": "heading", "k_ns": 3.0})
+    mode, gains = null_space_from_options(_ns_args(), spec, sc)
+    assert mode == "heading" and gains == NullSpaceGains(k_ns=3.0, psi_d=sc.initial.theta)
+    # an explicit option wins over the file's mode; the file's gains are kept
+    assert null_space_from_options(_ns_args("off"), spec, sc) == ("off", None)
+    assert null_space_from_options(_ns_args("damp"), spec, sc)[1].k_ns == 3.0
+    # a psi_d the file gives is kept; --k-ns overrides the file's
+    spec = _ns_file(tmp_path, {"mode": "damp", "psi_d": 0.5, "k_ns": 3.0})
+    assert null_space_from_options(_ns_args(k_ns=7.0), spec, sc) == ("damp", NullSpaceGains(k_ns=7.0, psi_d=0.5))
+    # a file whose section says off, or has none: off
+    assert null_space_from_options(_ns_args(), _ns_file(tmp_path, {"mode": "off"}), sc) == ("off", None)
+
+
+@pytest.mark.parametrize("args,section,match", [
+    (_ns_args(k_ns=2.0), None, "--k-ns: the null-space term is off"),
+    (_ns_args("off", k_psi=2.0), {"mode": "damp"}, "--k-psi: the null-space term is off"),
+    (_ns_args("damp", k_ns=0.0), None, "--k-ns: expected a finite number > 0"),
+    (_ns_args("heading", k_psi=float("nan")), None, "--k-psi: expected a finite number >= 0"),
+    (_ns_args(), {"mode": "spin"}, "null_space.mode: expected one of"),
+    (_ns_args("damp"), {"mode": "damp", "k_ns": -1}, "null_space"),
+    (_ns_args(), {"k_ns": 1}, "mode: missing"),
+])
+def test_null_space_option_errors_are_one_line_cli_errors(tmp_path, args, section, match):
+    from casmm.commands._common import null_space_from_options
+
+    spec = _ns_file(tmp_path, section) if section is not None else None
+    with pytest.raises(CliError, match=match) as exc:
+        null_space_from_options(args, spec)
+    assert "\n" not in str(exc.value)

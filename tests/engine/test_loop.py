@@ -21,7 +21,7 @@ from casmm.control import make_controller
 from casmm.control.function import controller_function
 from casmm.control.gains import Gains
 from casmm.engine import mass_model_difference, state_from_engine
-from casmm.loop import METRIC_KEYS, ClosedLoop, SimOptions
+from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS, ClosedLoop, SimOptions
 from casmm.model.surfaces import Plane
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
 from tests.helpers import random_states
@@ -354,8 +354,81 @@ def test_surface_other_than_a_plane_is_rejected():
 def test_engine_cli_json_has_the_simulate_keys_plus_slip_and_penetration(capsys):
     assert main(["engine", "--mode", "torque", "--duration", "0.3", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert list(data) == list(METRIC_KEYS) + ["max_slip", "max_penetration"]
+    assert list(data) == list(METRIC_KEYS) + ["max_slip", "max_penetration"] + list(SELF_MOTION_KEYS)
     assert all(np.isfinite(v) for v in data.values())
+
+
+def test_engine_cli_null_space_option_reaches_the_loop(capsys):
+    """--null-space damp changes the run (the term is in the controller Function the engine calls)."""
+    runs = {}
+    for mode in ("off", "damp"):
+        assert main(["engine", "--duration", "0.3", "--json", "--null-space", mode]) == 0
+        runs[mode] = json.loads(capsys.readouterr().out)
+    assert runs["damp"]["heading_range"] != runs["off"]["heading_range"]
+
+
+# ----------------------------------------------------------------------------- null space (issue 12)
+@pytest.fixture(scope="module")
+def task_plant_run():
+    """CasADi's task plant (14), condition 1: no null space, so its heading is the one the task asks for."""
+    return ClosedLoop(make_controller("robust"), Scenario.paper(1)).run()
+
+
+def _heading_runs(mode, duration):
+    from casmm.control.null_space import with_null_space
+
+    return {ns: EngineLoop(with_null_space(make_controller("robust"), ns), Scenario.paper(1),
+                           EngineOptions(mode=mode)).run(duration) for ns in ("off", "damp")}
+
+
+def test_heading_deviation_measures_the_heading_against_a_reference(task_plant_run):
+    from casmm.engine.validation import heading_deviation
+
+    same = heading_deviation(task_plant_run, task_plant_run)
+    assert same == {"rms_heading_deviation": 0.0, "max_heading_deviation": 0.0}
+    r = run_engine("torque", 1, duration=0.2)
+    dev = heading_deviation(r, task_plant_run)
+    d = r.q[:200, 2] - task_plant_run.q[:200, 2]
+    assert dev["max_heading_deviation"] == pytest.approx(np.abs(d).max(), rel=1e-12)
+    assert dev["rms_heading_deviation"] == pytest.approx(np.sqrt(np.mean(d ** 2)), rel=1e-12)
+
+
+#: The engine's heading does not drift as the joint plant's does (19.6 rad there): without the term its
+#: range over 12 s is 3.62 (torque) / 3.47 rad (cascade) against the task plant's 3.38, so the issue's
+#: "heading range drops >= 3x" cannot hold in the engine. What the term removes is the heading's excursion
+#: from the task plant's heading; measured (12 s): RMS 0.365 -> 0.038 rad torque (9.7x), 0.374 -> 0.057 rad
+#: cascade (6.5x); over the first 6 s in torque mode 0.312 -> 0.051 rad (6.1x).
+HEADING_EXCURSION_RATIO = 3.0
+
+
+def test_null_space_term_removes_the_heading_excursion_in_torque_mode(task_plant_run):
+    """6 s in torque mode (through contact onset): the RMS of heading minus the task plant's falls >= 3x,
+    and the heading range does not grow."""
+    from casmm.engine.validation import heading_deviation
+
+    runs = _heading_runs("torque", 6.0)
+    dev = {ns: heading_deviation(r, task_plant_run)["rms_heading_deviation"] for ns, r in runs.items()}
+    assert dev["off"] >= HEADING_EXCURSION_RATIO * dev["damp"], dev
+    m = {ns: r.metrics() for ns, r in runs.items()}
+    assert m["damp"]["heading_range"] <= m["off"]["heading_range"]
+    assert all(r.failure is None for r in runs.values())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["torque", "cascade"])
+def test_null_space_term_in_the_engine_over_the_whole_run(mode, task_plant_run):
+    """Condition 1, 12 s (studies/engine_validation.py has the rows): RMS heading excursion >= 3x smaller,
+    heading range within 0.5 % of the task plant's (its tracking lag), position and force still tracked."""
+    from casmm.engine.validation import heading_deviation
+
+    runs = _heading_runs(mode, None)
+    dev = {ns: heading_deviation(r, task_plant_run)["rms_heading_deviation"] for ns, r in runs.items()}
+    assert dev["off"] >= HEADING_EXCURSION_RATIO * dev["damp"], dev
+    m = {ns: r.metrics() for ns, r in runs.items()}
+    task = task_plant_run.metrics()
+    assert m["damp"]["heading_range"] <= min(m["off"]["heading_range"], 1.005 * task["heading_range"])
+    for k in ("rmse_x", "rmse_y", "rmse_z"):
+        assert m["damp"][k] < 0.05, k          # the engine's tracking without the term: 0.010-0.035 m
 
 
 def test_engine_cli_help(capsys):
@@ -372,6 +445,8 @@ def test_engine_cli_help(capsys):
     (["engine", "--duration", "-1"], "--duration"),
     (["engine", "--control-rate", "1500"], "--control-rate"),
     (["engine", "--gains", "/nonexistent/g.json"], "not found"),
+    (["engine", "--null-space", "spin"], "invalid choice: 'spin'"),
+    (["engine", "--k-psi", "1"], "--k-psi: the null-space term is off"),
 ])
 def test_engine_cli_bad_input_is_one_line_error(argv, match, capsys):
     if "invalid choice" in match:

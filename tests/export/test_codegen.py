@@ -365,3 +365,56 @@ def test_rate_that_does_not_divide_the_horizon_is_one_line_error(tmp_path, capsy
     assert main(["export", "--out", str(tmp_path / "x"), "--rate", "7.3"]) == 2
     _assert_one_line(capsys, "must be a whole number of samples")
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------------------- null space
+
+def test_null_space_export_builds_warning_free_and_checks_bit_identical(tmp_path, capsys):
+    """`casmm export --plant joint --null-space damp --build`: the term is in the exported law (its gains in g,
+    the manifest says so), the build is warning-free and `make check` matches Python to the last bit.
+    3.5 s of reference (through the contact onset at 3 s): the 1 kHz sampled loop with the term stays
+    stable there on the joint plant."""
+    from casmm.control.gains import NullSpaceGains
+    from casmm.control.null_space import with_null_space
+
+    out = tmp_path / "ns"
+    assert main(["export", "--out", str(out), "--plant", "joint", "--null-space", "damp", "--steps", "3500",
+                 "--build"]) == 0
+    assert "null-space damp" in capsys.readouterr().out
+    m = json.loads((out / "casmm_export.json").read_text())
+    sc = Scenario.paper(1)
+    ns = NullSpaceGains(psi_d=sc.initial.theta)
+    ctrl = with_null_space(RobustController(), "damp", ns)
+    assert m["controller"]["null_space"]["mode"] == "damp"
+    assert m["controller"]["null_space"]["gains"] == ns.to_dict()
+    assert m["controller"]["gain_names"][-3:] == ["k_ns[0]", "k_psi[0]", "psi_d[0]"]
+    assert m["controller"]["gain_vector"] == ctrl.gain_vector().tolist()
+    loop = SampledLoop(ctrl, sc, plant="joint")
+    assert m["functions"]["casmm_ctrl_step"]["sha256_serialized"] == function_sha256(loop.ctrl)
+    plain = SampledLoop(RobustController(), sc, plant="joint")
+    assert function_sha256(plain.ctrl) != function_sha256(loop.ctrl)
+    assert m["closed_loop"]["reference_metrics_python"].get("diverged_at_s") is None
+    proc = _run(["make", "-s", "check"], cwd=out)
+    assert proc.stdout.count("max_rel_err=0 ") == 3, proc.stdout
+    assert "steps=3500" in proc.stdout
+
+
+def test_export_rebuilds_a_null_space_controller_with_new_gains(tmp_path):
+    """A NullSpaceController given with base gains keeps its mode and term gains (its constructor takes a
+    controller, so `type(controller)(gains)` cannot rebuild it); adding the term twice is refused."""
+    from casmm.control.gains import NullSpaceGains
+    from casmm.control.null_space import with_null_space
+
+    ns = NullSpaceGains(k_ns=2.0)
+    ctrl = with_null_space(RobustController(), "heading", ns)
+    res = export(tmp_path / "x", controller=ctrl, gains=Gains(k=10), reference=False)
+    c = res.manifest["controller"]
+    assert c["class"] == "NullSpaceController" and c["null_space"]["mode"] == "heading"
+    assert c["gains"]["k"] == [10.0, 10.0, 10.0] and c["gains"]["k_ns"] == [2.0]
+    assert export(tmp_path / "y", reference=False).manifest["controller"]["null_space"] == {"mode": "off",
+                                                                                            "gains": None}
+    with pytest.raises(ExportError, match="already has the null-space term"):
+        export(tmp_path / "z", controller=ctrl, null_space="damp", reference=False)
+    with pytest.raises(ExportError, match="null_space: expected one of"):
+        export(tmp_path / "z", null_space="spin", reference=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x", "y"]

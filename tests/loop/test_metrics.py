@@ -63,3 +63,82 @@ def test_metric_keys_and_paper_table_complete():
 def test_thetadot_alias():
     res = _result()
     assert res.thetadot_j is res.nu
+
+
+# ---------------------------------------------------------------- self-motion (issue 12)
+
+def _jacobians(q):
+    """``J_jt`` at each row of ``q``, one plain evaluation per row (independent of the mapped one)."""
+    from casmm.model import model_functions
+    from casmm.params import RobotParams
+
+    p = RobotParams.paper().vector()
+    return [np.asarray(model_functions().J_jt(qk, p)) for qk in q]
+
+
+#: |(I - J^+ J) nu| is a few products of O(1) numbers: round-off ~ 10 eps |nu|.
+NULL_SPEED_TOL = 1e-12
+
+
+def test_null_speed_known_answers():
+    from casmm.loop.metrics import null_speed
+
+    rng = np.random.default_rng(12)
+    n = 200
+    q = rng.uniform(-1.0, 1.0, (n, 5))
+    Js = _jacobians(q)
+    null = np.array([np.linalg.svd(J)[2][-1] for J in Js])          # unit vectors with J n = 0
+    speed = rng.uniform(0.1, 3.0, n)
+    # joint rates in the null space: all of |nu| is self-motion
+    assert np.allclose(null_speed(q, speed[:, None] * null), speed, rtol=0, atol=NULL_SPEED_TOL)
+    # joint rates nu = J^+ v that realise a task velocity v: no self-motion
+    task = np.array([np.linalg.pinv(J) @ rng.normal(size=3) for J in Js])
+    assert np.abs(null_speed(q, task)).max() < NULL_SPEED_TOL
+    # a mix: only the null-space part counts (orthogonal split)
+    assert np.allclose(null_speed(q, task + speed[:, None] * null), speed, rtol=0, atol=NULL_SPEED_TOL)
+
+
+def test_self_motion_metrics_in_compute_metrics():
+    from casmm.loop import SELF_MOTION_KEYS
+    from casmm.loop.metrics import null_speed
+
+    res = _result()
+    k = np.arange(1000)
+    res.data["q"][:, 2] = 0.5 * np.sin(2 * np.pi * k / 1000) + 0.1    # range 1.0 rad
+    res.data["q"][:, 3] = 0.3
+    Js = _jacobians(res.data["q"][[250]])
+    n0 = np.linalg.svd(Js[0])[2][-1]
+    res.data["nu"][250] = 2.5 * n0                                     # one sample of pure self-motion
+    m = compute_metrics(res)
+    assert set(SELF_MOTION_KEYS) <= set(m) and not set(SELF_MOTION_KEYS) & set(METRIC_KEYS)
+    assert m["heading_range"] == pytest.approx(1.0, abs=1e-5)          # sampled sine: peak within 1e-5
+    assert m["max_null_speed"] == pytest.approx(2.5, abs=NULL_SPEED_TOL)
+    assert null_speed(res.data["q"][[0]], res.data["nu"][[0]])[0] == 0.0
+
+
+def test_self_motion_skipped_without_configuration():
+    class NoQ:
+        def __init__(self, res):
+            self._res = res
+            self.dt, self.wall_s = res.dt, res.wall_s
+
+        def __getattr__(self, name):
+            if name == "q":                    # TEC needs nu; a record may lack q
+                raise KeyError(name)
+            return self._res.data[name]
+
+    m = compute_metrics(NoQ(_result()))
+    assert "heading_range" not in m and "rmse_x" in m
+
+
+def test_null_speed_at_a_singular_jacobian_uses_the_whole_null_space():
+    """At cos(theta_2) = 0 (arm straight up) J_jt loses rank: the null space is 2-D, |(I - J^+J) nu| still holds."""
+    from casmm.loop.metrics import null_speed
+
+    rng = np.random.default_rng(3)
+    q = np.array([[0.1, -0.3, 0.4, 0.2, np.pi / 2]])
+    J = _jacobians(q)[0]
+    assert np.linalg.matrix_rank(J, tol=1e-9) == 2
+    nu = rng.normal(size=(1, 4))
+    expected = np.linalg.norm(nu[0] - np.linalg.pinv(J) @ J @ nu[0])
+    assert null_speed(q, nu)[0] == pytest.approx(expected, abs=NULL_SPEED_TOL)

@@ -89,3 +89,47 @@ def test_result_from_arrays_layout():
     # the onset gap is the previous sample's end-of-step gap (before the projection)
     assert np.isnan(res.gap_before[0]) and np.array_equal(res.gap_before[1:], res.gap_end[:-1])
     assert np.array_equal(res.vn_before[1:], res.vn_end[:-1])
+
+
+# ---------------------------------------------------------------- the null-space term at a sample rate (issue 12)
+
+def _backend():
+    from casmm.compiled import compiler_available
+
+    return "compiled" if compiler_available() else "vm"
+
+
+def _with_term(mode="damp"):
+    from casmm.control.null_space import with_null_space
+
+    return with_null_space(RobustController(), mode)
+
+
+def _joint_sampled(condition, rate):
+    """The robust law + the recommended null-space term on the joint plant at ``rate`` Hz, the plant at 10 kHz."""
+    return SampledLoop(_with_term(), Scenario.paper(condition), plant="joint", dt=1.0 / rate,
+                       substeps=max(1, int(round(1e4 / rate))))
+
+
+def test_joint_plant_with_the_term_is_not_stable_at_1khz():
+    """The derived limit (docs/control.md "Null space"): the held-torque velocity loop of the joint plant
+    needs lambda_max/2 = 1261 Hz (condition 1) / 2144 Hz (condition 2); the term, decoupled from the
+    task by construction, cannot lower it. At 1 kHz the run blows up after the contact release."""
+    for cond in (1, 2):
+        with np.errstate(all="ignore"):
+            res = _joint_sampled(cond, 1000).run(_backend(), check=False)
+        k = res.provenance["diverged_at"]
+        assert k is not None and 8.9 < k * 1e-3 < 10.0     # after T2 = 9 s (free motion, lightest inertia)
+
+
+def test_joint_plant_with_the_term_is_stable_above_the_derived_limit():
+    """At 2.5 kHz (above 2144 Hz) both conditions run clean and track like the continuous loop."""
+    from casmm.loop import SimOptions
+
+    for cond in (1, 2):
+        m = _joint_sampled(cond, 2500).run(_backend()).metrics()
+        cont = ClosedLoop(_with_term(), Scenario.paper(cond), SimOptions(plant="joint", substeps=cond)).run(
+            _backend()).metrics()
+        assert m["heading_range"] <= 3.4 and m["heading_range"] == pytest.approx(cont["heading_range"], abs=1e-3)
+        for key in ("rmse_x", "rmse_y", "rmse_z", "tec"):   # ZOH at 0.4 ms: <= 0.7 % from the continuous loop
+            assert m[key] == pytest.approx(cont[key], rel=0.02), key

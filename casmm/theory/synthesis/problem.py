@@ -17,15 +17,19 @@ and their result record :class:`TuneResult`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from casmm.compiled import compiler_available
-from casmm.control.gains import Gains, gain_vector, split_gains
+from casmm.control.gains import Gains, NullSpaceGains, gain_vector, split_gains
+from casmm.control.null_space import with_null_space
+from casmm.control.robust import RobustController
 from casmm.errors import ConfigError
-from casmm.loop import SimOptions, rk4_stability_factor
+from casmm.loop import ClosedLoop, SimOptions, rk4_stability_factor
+from casmm.modes import NULL_SPACE_MODES, check_mode
 from casmm.model import reduced_functions
 from casmm.params import RobotParams
 from casmm.scenario import Scenario
@@ -104,6 +108,13 @@ def initial_stiffness(loop, gains: Gains) -> dict:
             "max_abs_lambda_h": float(np.abs(ev).max() * h)}
 
 
+@functools.lru_cache(maxsize=8)
+def _null_space_loop(scenario: Scenario, options: SimOptions, mode: str, gains: NullSpaceGains) -> ClosedLoop:
+    """The robust law plus the null-space term on ``scenario`` (built once per process, like
+    :func:`casmm.theory.runs.closed_loop`); its base gains stay a runtime input."""
+    return ClosedLoop(with_null_space(RobustController(), mode, gains), scenario, options)
+
+
 # ====================================================================== the robot problem
 class RobotProblem:
     """The mobile manipulator on ``scenarios`` (default: the paper's two test conditions).
@@ -125,11 +136,21 @@ class RobotProblem:
         value + gradient over 12 000 steps) or CasADi's VM. ``auto``: compiled when a C compiler
         is found. Both searches of :func:`tune_tracking` use the same backend, so their
         equal-wall-time comparison stays fair.
+    null_space : {"off", "damp", "heading"}
+        The null-space term (:mod:`casmm.control.null_space`) present in every simulation of the
+        search, with its gains ``null_space_gains`` held fixed: the searches move the robust law's
+        gains only. ``off`` (default): the paper's law, the problem as before.
+    null_space_gains : NullSpaceGains, optional
+        Default :class:`~casmm.control.gains.NullSpaceGains` (``psi_d``: the paper's initial heading).
     """
 
     def __init__(self, scenarios=None, options=None, certify_scenario=None, certificate_kw=None,
                  switch_integrator: bool = False, n_samples: int = 1500, params: RobotParams | None = None,
-                 backend: str = "auto"):
+                 backend: str = "auto", null_space: str = "off", null_space_gains: NullSpaceGains | None = None):
+        self.null_space = check_mode("null_space", null_space, NULL_SPACE_MODES)
+        if null_space_gains is not None and not isinstance(null_space_gains, NullSpaceGains):
+            raise ConfigError(f"null_space_gains: expected NullSpaceGains, got {type(null_space_gains).__name__}")
+        self.null_space_gains = (null_space_gains or NullSpaceGains()) if self.null_space != "off" else None
         if backend not in ("auto", "compiled", "vm"):
             raise ConfigError(f"backend: expected 'auto', 'compiled' or 'vm', got {backend!r}")
         if backend == "compiled" and not compiler_available():
@@ -148,9 +169,32 @@ class RobotProblem:
         self._cache = {}
 
     def describe(self) -> dict:
-        return {"scenarios": [s.name for s in self.scenarios], "options": dict(self.options.__dict__),
-                "certify_scenario": self.certify_scenario.name, "n_samples": self.n_samples,
-                "backend": self.backend}
+        out = {"scenarios": [s.name for s in self.scenarios], "options": dict(self.options.__dict__),
+               "certify_scenario": self.certify_scenario.name, "n_samples": self.n_samples,
+               "backend": self.backend}
+        if self.null_space != "off":  # (off: the record of the paper's law, unchanged)
+            ns = self.null_space_gains
+            out["null_space"] = {"mode": self.null_space, "k_ns": ns.k_ns, "k_psi": ns.k_psi, "psi_d": ns.psi_d}
+        return out
+
+    def loop(self, scenario: Scenario, options: SimOptions | None = None) -> ClosedLoop:
+        """The cached closed loop every simulation and objective of the search uses on ``scenario``:
+        the robust law's (:func:`casmm.theory.runs.closed_loop`), plus the null-space term if set."""
+        opts = options or self.options
+        if self.null_space == "off":
+            return closed_loop(scenario, opts)
+        return _null_space_loop(scenario, opts, self.null_space, self.null_space_gains)
+
+    def _region_run(self, gains: Gains, scenario: Scenario):
+        """``(run, diverged)`` whose configuration path is the region Q(t) (:func:`run_for_region`),
+        simulated with the null-space term when it is on (it moves the platform heading, so the tube)."""
+        if self.null_space == "off":
+            return run_for_region(gains, scenario, self.options)
+        loop = self.loop(scenario)
+        try:
+            return loop.run(gains=gains), ""
+        except FloatingPointError as exc:
+            return loop.run(gains=Gains.paper()), str(exc).splitlines()[0]
 
     def _key(self, gains):
         return tuple(np.round(gain_vector(gains), 12))
@@ -172,7 +216,7 @@ class RobotProblem:
         res = st = None
         opts = self.options
         while True:
-            loop = closed_loop(sc, opts)
+            loop = self.loop(sc, opts)
             pre = initial_stiffness(loop, gains)
             if pre["max_rk4_factor"] > 1 + RK4_FACTOR_TOL:
                 bad = True
@@ -227,7 +271,7 @@ class RobotProblem:
         sc = self.certify_scenario
         # gains that cannot be simulated at this step (e.g. the k that (29) asks for): the
         # configuration tube of the paper's run of the same task
-        run, diverged = run_for_region(gains, sc, self.options)
+        run, diverged = self._region_run(gains, sc)
         src = "paper gains' run (these gains diverge in simulation)" if diverged else None
         region = ConfigurationRegion.from_result(run, scenario=sc, source=src)
         z0 = initial_z(gains, sc, self.params)
@@ -240,7 +284,8 @@ class RobotProblem:
     def rho_at_z0(self, gains: Gains) -> float:
         """Sampled ``rho(||z(t0)||)`` (depends on the alphas only) on the paper's own tube."""
         sc = self.certify_scenario
-        ref = reference_run(Gains.paper(), sc, self.options)
+        ref = reference_run(Gains.paper(), sc, self.options) if self.null_space == "off" else \
+            self.loop(sc).run(gains=Gains.paper())
         region = ConfigurationRegion.from_result(ref, scenario=sc)
         z0n = float(np.linalg.norm(initial_z(gains, sc, self.params)))
         return bound_curves_sampled(gains, sc, region, [z0n], n=self.n_samples, params=self.params).rho(z0n)

@@ -19,6 +19,7 @@ from scipy.optimize import minimize
 
 from casmm.compiled import compile_function
 from casmm.control.gains import GAIN_LAYOUT, Gains
+from casmm.control.null_space import NullSpaceController
 from casmm.errors import ConfigError
 from casmm.loop import OUTPUTS
 from casmm.theory.runs import closed_loop
@@ -36,7 +37,9 @@ def tracking_objective(loop, weights: dict | None = None, reference: dict | None
     ``sum sqrt(dtau^2 + smooth^2) - smooth``) and ``tec`` (``sum sqrt((tau nu)^2 + smooth^2) - smooth``
     times dt): |.| is smoothed by ``smooth`` so the gradient exists. ``smax_tau`` is the
     log-sum-exp over all samples of |tau| with ``temperature`` (an upper bound of the peak torque,
-    within ``temperature * log(4 N)``). ``n_steps`` (default the whole horizon) maps the loop's step
+    within ``temperature * log(4 N)``). With a null-space term in ``loop``
+    (:class:`~casmm.control.null_space.NullSpaceController`) ``theta`` is the base law's log-gains
+    and the term's gains are held at the loop's own. ``n_steps`` (default the whole horizon) maps the loop's step
     Function over fewer steps (for tests).
     """
     weights = {**{m: 1.0 for m in SEARCH_METRICS}, **(weights or {})}
@@ -48,8 +51,10 @@ def tracking_objective(loop, weights: dict | None = None, reference: dict | None
     N = sc.n_steps if n_steps is None else int(n_steps)
     F = loop.horizon if N == sc.n_steps else loop.step.mapaccum(f"casmm_horizon_{N}", N)
     inp = loop.inputs()
-    th = ca.MX.sym("theta", loop.controller.n_g)
-    g = ca.exp(th)
+    # theta: the base law's log-gains; a null-space term's gains follow them in g, held at the loop's
+    n_th = loop.controller.base.n_g if isinstance(loop.controller, NullSpaceController) else loop.controller.n_g
+    th = ca.MX.sym("theta", n_th)
+    g = ca.exp(th) if n_th == loop.controller.n_g else ca.vertcat(ca.exp(th), ca.DM(inp["g"][n_th:]))
     res = F(inp["x0"], inp["t"][:, :N], ca.repmat(g, 1, N), inp["p_ctrl"], inp["p_plant"], inp["scales"])
     o = dict(zip(["x_next"] + [n for n, _ in OUTPUTS], res))
     err = o["X_d"] - o["X_T"]
@@ -102,7 +107,8 @@ def _scenario_objectives(problem, weights, refs, method, say) -> list:
     """One :func:`tracking_objective` per scenario; generated C when the problem's backend is compiled
     and the search is SLSQP (IPOPT differentiates the objective symbolically again, so it keeps the
     VM Functions)."""
-    funs = [tracking_objective(closed_loop(sc, problem.options), weights, refs[sc.name]) for sc in problem.scenarios]
+    loop = getattr(problem, "loop", lambda sc: closed_loop(sc, problem.options))  # the problem's loop (null space)
+    funs = [tracking_objective(loop(sc), weights, refs[sc.name]) for sc in problem.scenarios]
     if getattr(problem, "backend", "vm") == "compiled" and method == "slsqp":
         # value and gradient in one generated-C call (the reverse sweep stays a loop in C)
         say("compiling the tracking objective and its gradient (cached on disk afterwards)")
