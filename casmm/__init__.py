@@ -12,7 +12,7 @@ from casmm.control.gains import Gains
 from casmm.scenario import Disturbance, PaperTrajectory, Scenario
 from casmm.loop import ClosedLoop, SimOptions, SimResult, simulate
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the one place: pyproject.toml reads it ([tool.setuptools.dynamic])
 
 __all__ = ["RobotParams", "InitialState", "Gains", "PARAM_NAMES", "MobileManipulator", "ReducedModel",
            "SingularConfigurationError", "Plane", "TiltedPlane", "Cylinder", "PaperTrajectory", "Disturbance",

@@ -17,15 +17,21 @@ __all__ = ["as_number", "as_vector", "as_matrix", "as_positive_diagonal", "requi
 
 
 def reject_booleans(name: str, value) -> None:
-    """Raise ``ConfigError`` if ``value`` is or holds a boolean: ``True`` is not the number 1 here.
+    """Raise ``ConfigError`` if ``value`` is or holds a boolean or a string: neither is a number here.
 
-    JSON ``[true, true, true]`` or ``RobotParams(m_p=True)`` would otherwise be read as 1.0.
+    JSON ``[true, true, true]``, ``RobotParams(m_p=True)`` or a gains file's ``"1.5"`` would
+    otherwise be read as numbers by ``float``/``np.asarray`` (a silently accepted wrong input).
     """
     if isinstance(value, (bool, np.bool_)):
         raise ConfigError(f"{name}: expected a number, got the boolean {value!r}")
+    if isinstance(value, (str, bytes)):
+        raise ConfigError(f"{name}: expected a number, got the string {value!r}")
+    if value is None:
+        raise ConfigError(f"{name}: expected a number, got None (JSON null)")
     if isinstance(value, np.ndarray):
-        if value.dtype == bool:
-            raise ConfigError(f"{name}: expected numbers, got booleans")
+        if value.dtype == bool or value.dtype.kind in "USO" and any(isinstance(v, (str, bytes, bool))
+                                                                    for v in value.ravel()):
+            raise ConfigError(f"{name}: expected numbers, got {value.dtype} entries")
         return
     if isinstance(value, (list, tuple)):
         for v in value:
@@ -40,7 +46,10 @@ def as_number(name: str, value, *, positive: bool = False, nonnegative: bool = F
     reject_booleans(name, value)
     if not isinstance(value, numbers.Real):
         raise ConfigError(f"{name}: expected a finite number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise ConfigError(f"{name}: expected a finite number, got an integer beyond the float range") from None
     if not np.isfinite(v):
         raise ConfigError(f"{name}: expected a finite number, got {value!r}")
     if positive and not v > 0:
@@ -69,7 +78,7 @@ def as_vector(name: str, value, size: int) -> np.ndarray:
     reject_booleans(name, value)
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{name}: expected {size} numbers, got {value!r}") from exc
     if arr.size != size or (arr.ndim > 1 and max(arr.shape) != arr.size):
         raise ConfigError(f"{name}: expected shape ({size},), got shape {arr.shape}")
@@ -81,7 +90,7 @@ def as_matrix(name: str, value, shape: tuple[int, int]) -> np.ndarray:
     reject_booleans(name, value)
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{name}: expected a {shape[0]}x{shape[1]} matrix of numbers, got {value!r}") from exc
     if arr.shape != shape:
         raise ConfigError(f"{name}: expected shape {shape}, got shape {arr.shape}")
@@ -99,7 +108,7 @@ def as_positive_diagonal(name: str, value, size: int) -> tuple[float, ...]:
     reject_booleans(name, value)
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{name}: expected a scalar, {size} diagonal entries or a {size}x{size} diagonal "
                           f"matrix of numbers, got {value!r}") from exc
     if arr.ndim == 0:

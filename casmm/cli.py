@@ -16,7 +16,7 @@ from casmm.commands import bench, engine, export, report, reproduce, simulate, t
 from casmm.commands._common import out_dir, print_metrics
 from casmm.errors import CasmmError, CliError
 
-__all__ = ["main", "build_parser", "COMMANDS", "CliError", "out_dir", "print_metrics"]
+__all__ = ["main", "build_parser", "run_reporting_errors", "COMMANDS", "CliError", "out_dir", "print_metrics"]
 
 #: The sub-command modules, in the order of ``casmm --help``.
 COMMANDS = (report, reproduce, simulate, engine, export, verify, tune, bench)
@@ -44,9 +44,18 @@ def main(argv=None) -> int:
     """Run ``casmm`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    return run_reporting_errors(lambda: args.func(args), f"casmm {args.command}")
+
+
+def run_reporting_errors(fn, prog: str) -> int:
+    """``fn()``'s exit status, or 2 with ``<prog>: error: <first line>`` on stderr for a user error.
+
+    The one place a :data:`USER_ERRORS` becomes one line instead of a traceback: the CLI and the
+    studies (``python studies/X.py``) use it alike.
+    """
     try:
-        return args.func(args)
+        return fn()
     except USER_ERRORS as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"casmm {args.command}: error: {msg}", file=sys.stderr)
+        print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2

@@ -11,9 +11,10 @@ Cache
 Compiling costs ~0.2-2 s (the closed-loop horizon: ~1 s at -O1), so libraries
 are kept on disk::
 
-    <cache_dir>/<sha256>/lib<name>.so    the library that is loaded
-    <cache_dir>/<sha256>/<name>.c        its source, kept for inspection
-    <cache_dir>/<sha256>/.lock           serializes compilers of this entry
+    <cache_dir>/<sha256>/lib<name>.so          the library that is loaded
+    <cache_dir>/<sha256>/lib<name>.so.sha256   its size and sha256, written when it was built
+    <cache_dir>/<sha256>/<name>.c              its source, kept for inspection
+    <cache_dir>/<sha256>/.lock                 serializes compilers of this entry
 
 The hash covers the *expression*, not the Python object: it is taken over
 the generated C source (exactly the text that is compiled) together with
@@ -30,10 +31,26 @@ Two processes (pytest-xdist workers, two ``make reproduce``) may ask for the
 same entry at once. Each entry has an ``fcntl.flock`` lock file; the first
 process compiles while the others wait and then load its result. Compilation
 happens in a private temporary folder inside ``cache_dir`` and the library
-is moved into place with ``os.replace`` *after* the source, so an entry whose
-``.so`` exists is complete; a library that is present but does not load or
-does not match ``f`` (truncated copy, foreign architecture) is rebuilt, never
-used.
+is moved into place with ``os.replace`` *after* the source and its integrity
+record, so an entry whose ``.so`` exists is complete.
+
+Integrity
+---------
+``dlopen`` maps a library without reading it: a truncated or partly zeroed
+``.so`` (a full disk, a copy cut short, a bad block) loads and then kills the
+process with SIGBUS or SIGSEGV when a damaged page is first touched, which no
+Python code can catch. So the size and sha256 of every library are stored
+next to it when it is built (``lib<name>.so.sha256``, published before the
+library) and checked *before* every load (~4 ms for the largest, 2.5 MB
+library). A library whose record is missing (an entry of an older casmm) is
+rebuilt quietly; one that does not match its record, does not load or does
+not match ``f`` (foreign architecture, another interface) is rebuilt with a
+one-line :class:`DamagedCacheWarning` naming the file; none is ever used.
+
+A compile killed midway leaves its private ``.tmp-*`` folder behind. Each such
+folder records its owner (host and pid); the first use of a cache folder in a
+process, and every build, removes the ones whose owner is gone (same host) or
+that are older than an hour (:data:`STALE_TMP_S`; no compile takes that long).
 
 Derivatives
 -----------
@@ -70,16 +87,19 @@ import os
 import platform
 import shlex
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
 from casmm.errors import CompileError
 
-__all__ = ["compile_function", "compiler_available", "default_cache_dir", "CompileError"]
+__all__ = ["compile_function", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+           "STALE_TMP_S"]
 
 #: Compilers tried, in order, when neither ``compiler=`` nor ``$CC`` is given.
 DEFAULT_COMPILERS = ("cc", "gcc", "clang")
@@ -101,6 +121,20 @@ _DENSE_JAC_MAX = 20_000_000
 
 # Compiler output beyond this many lines is elided in CompileError.
 _STDERR_LINES = 40
+
+#: A ``.tmp-*`` build folder older than this (s) is an orphan even if its owner is unknown: the
+#: longest compile casmm makes (the closed-loop horizon at -O1) takes seconds, not an hour.
+STALE_TMP_S = 3600.0
+
+# Suffix of the integrity record next to each library: "<sha256 hex> <size in bytes>\n".
+_RECORD_SUFFIX = ".sha256"
+
+# Cache folders already swept for orphan build folders in this process.
+_swept: set[str] = set()
+
+
+class DamagedCacheWarning(RuntimeWarning):
+    """A cached library did not match its stored size/sha256 or did not load; it is rebuilt."""
 
 
 def default_cache_dir() -> Path:
@@ -234,12 +268,101 @@ def _matches(g: ca.Function, f: ca.Function) -> bool:
 
 
 def _load(f: ca.Function, so_path: Path) -> ca.Function | None:
-    """The External in ``so_path``, or None if the file is unusable."""
+    """The External in ``so_path``, or None if the file is unusable.
+
+    Call only on a library that passed :func:`_check_integrity`: a damaged one may load and
+    crash later.
+    """
     try:
         g = ca.external(f.name(), str(so_path))
     except RuntimeError:
         return None
     return g if _matches(g, f) else None
+
+
+def _record_path(so_path: Path) -> Path:
+    return so_path.with_name(so_path.name + _RECORD_SUFFIX)
+
+
+def _file_digest(path: Path) -> tuple[int, str]:
+    """(size in bytes, sha256 hex) of the file at ``path``."""
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+            size += len(chunk)
+    return size, h.hexdigest()
+
+
+def _check_integrity(so_path: Path) -> str | None:
+    """None if ``so_path`` has the size and sha256 of its record, else why not.
+
+    The reason starts with ``"no integrity record"`` when the record is missing (an entry of an
+    older casmm, rebuilt quietly); every other reason means the entry is damaged.
+    """
+    try:
+        recorded = _record_path(so_path).read_text().split()
+    except FileNotFoundError:
+        return "no integrity record"
+    except (OSError, UnicodeDecodeError) as exc:
+        return f"integrity record unreadable ({exc})"
+    if len(recorded) != 2 or not recorded[1].isdigit():
+        return "integrity record malformed"
+    want_sha, want_size = recorded[0], int(recorded[1])
+    try:
+        if so_path.stat().st_size != want_size:  # cheap test first: a truncated copy
+            return f"size {so_path.stat().st_size} B, recorded {want_size} B"
+        size, sha = _file_digest(so_path)
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    if (size, sha) != (want_size, want_sha):
+        return "sha256 differs from the recorded one"
+    return None
+
+
+def _load_checked(f: ca.Function, so_path: Path) -> tuple[ca.Function | None, str | None]:
+    """(External, None) for an intact, loadable library, else (None, why it is not used)."""
+    reason = _check_integrity(so_path)
+    if reason is not None:
+        return None, reason
+    g = _load(f, so_path)
+    return (g, None) if g is not None else (None, f"does not load as Function {f.name()!r}")
+
+
+def _owner_gone(folder: Path) -> bool:
+    """Whether the process that made the build folder ran on this host and has exited."""
+    try:
+        host, pid = (folder / "owner").read_text().split()
+        pid = int(pid)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False  # unknown owner: only the age rule applies
+    if host != socket.gethostname() or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False  # e.g. EPERM: the process exists under another user
+    return False
+
+
+def _sweep_temps(cache_dir: Path, verbose: bool) -> None:
+    """Remove orphan ``.tmp-*`` build folders: owner gone, or older than :data:`STALE_TMP_S`."""
+    try:
+        folders = [p for p in cache_dir.iterdir() if p.name.startswith(".tmp-") and p.is_dir()]
+    except OSError:
+        return  # no cache folder yet, or unreadable: the build reports that
+    now = time.time()
+    for p in folders:
+        try:
+            age = now - p.stat().st_mtime
+        except OSError:
+            continue  # removed meanwhile by its owner
+        if age > STALE_TMP_S or _owner_gone(p):
+            _say(verbose, f"removing orphan build folder {p}")
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _trim(text: str) -> str:
@@ -284,9 +407,11 @@ def _say(verbose: bool, msg: str) -> None:
 
 def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_dir: Path, entry: Path,
            verbose: bool) -> None:
-    """Compile into a private folder, then publish ``.c`` and finally ``.so`` into ``entry``."""
+    """Compile into a private folder, then publish ``.c``, the integrity record and finally ``.so``."""
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{entry.name[:12]}-", dir=cache_dir))
+        # who owns the folder, so a later process can tell an orphan from a compile in progress
+        (tmp / "owner").write_text(f"{socket.gethostname()} {os.getpid()}\n")
     except OSError as exc:
         raise _not_writable(cache_dir, exc) from None
     try:
@@ -298,9 +423,15 @@ def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_
         _say(verbose, f"compiling {name!r}: {shlex.join(cmd)}")
         _run_compiler(cmd)
         _fsync(so_tmp)
-        _say(verbose, f"compiled in {time.perf_counter() - t0:.2f} s")
+        size, sha = _file_digest(so_tmp)
+        record_tmp = tmp / f"lib{name}.so{_RECORD_SUFFIX}"
+        record_tmp.write_text(f"{sha} {size}\n")
+        _fsync(record_tmp)
+        _say(verbose, f"compiled in {time.perf_counter() - t0:.2f} s ({size} B, sha256 {sha[:12]})")
+        so_path = entry / f"lib{name}.so"
         os.replace(c_path, entry / f"{name}.c")
-        os.replace(so_tmp, entry / f"lib{name}.so")  # last: its presence marks a complete entry
+        os.replace(record_tmp, _record_path(so_path))  # before the library: a present .so has its record
+        os.replace(so_tmp, so_path)  # last: its presence marks a complete entry
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -355,9 +486,14 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
     entry = cache_dir / key
     so_path = entry / f"lib{f.name()}.so"
 
-    # Fast path without the lock: a present .so was published complete.
+    if str(cache_dir) not in _swept:
+        _swept.add(str(cache_dir))
+        _sweep_temps(cache_dir, verbose)
+
+    # Fast path without the lock: a present .so was published complete, and is loaded only if it
+    # still has the size and sha256 recorded when it was built.
     if so_path.is_file():
-        g = _load(f, so_path)
+        g, _ = _load_checked(f, so_path)
         if g is not None:
             _say(verbose, f"cache hit {so_path}")
             return g
@@ -376,15 +512,21 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
             # processes compile the same entry.
             _say(verbose, f"no file locking in {cache_dir}; compiling unlocked")
         if so_path.is_file():
-            g = _load(f, so_path)
+            # checked again under the lock: another process may have rebuilt it meanwhile
+            g, reason = _load_checked(f, so_path)
             if g is not None:
                 _say(verbose, f"compiled by another process: {so_path}")
                 return g
-            _say(verbose, f"rebuilding unusable cache entry {so_path}")
+            if reason.startswith("no integrity record"):
+                _say(verbose, f"rebuilding cache entry without integrity record {so_path}")
+            else:
+                warnings.warn(f"casmm.compiled: damaged cache entry {so_path} ({reason}); rebuilding it",
+                              DamagedCacheWarning, stacklevel=2)
             so_path.unlink()
+        _sweep_temps(cache_dir, verbose)
         _build(f.name(), source, cc, flags, cache_dir, entry, verbose)
-    g = _load(f, so_path)
+    g, reason = _load_checked(f, so_path)
     if g is None:
-        raise CompileError(f"compiled library {so_path} does not load as Function {f.name()!r} "
+        raise CompileError(f"compiled library {so_path} {reason} "
                            f"(compiler {shlex.join(cc)}, flags {shlex.join(flags)})")
     return g

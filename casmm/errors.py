@@ -9,7 +9,7 @@ written against the built-ins keeps working.
 from __future__ import annotations
 
 __all__ = ["CasmmError", "ConfigError", "SingularConfigurationError", "DivergenceError", "EngineDiverged",
-           "CompileError", "ExportError", "CliError", "NearSingularWarning"]
+           "CompileError", "ExportError", "CliError", "MissingDependencyError", "NearSingularWarning"]
 
 
 class CasmmError(Exception):
@@ -55,6 +55,10 @@ class CompileError(CasmmError, RuntimeError):
         super().__init__(message)
         self.command = command
         self.stderr = stderr
+
+
+class MissingDependencyError(CasmmError, ImportError):
+    """An optional dependency is not installed; the message says which extra brings it."""
 
 
 class ExportError(ConfigError):

@@ -119,11 +119,11 @@ class RobotParams:
             v = as_number(f"RobotParams.{f.name}", getattr(self, f.name))
             object.__setattr__(self, f.name, v)
             if f.name in _POSITIVE and v <= 0:
-                raise ValueError(f"RobotParams.{f.name}: must be > 0, got {v}")
+                raise ConfigError(f"RobotParams.{f.name}: must be > 0, got {v}")
             if v < 0 and f.name not in ("z_cog", "z_arm"):
-                raise ValueError(f"RobotParams.{f.name}: must be >= 0, got {v}")
+                raise ConfigError(f"RobotParams.{f.name}: must be >= 0, got {v}")
         if self.I_w_xx != self.I_w_yy:
-            raise ValueError(
+            raise ConfigError(
                 "RobotParams.I_w_xx/I_w_yy: must be equal; the wheel spin angle is not a "
                 f"coordinate of q, so the wheel must be axisymmetric (got {self.I_w_xx}, {self.I_w_yy})"
             )
@@ -142,7 +142,7 @@ class RobotParams:
             printed in eq. (40) (tip at 0.90 m).
         """
         if ee_height not in EE_HEIGHT_READINGS:
-            raise ValueError(f"ee_height: expected one of {EE_HEIGHT_READINGS}, got {ee_height!r}")
+            raise ConfigError(f"ee_height: expected one of {EE_HEIGHT_READINGS}, got {ee_height!r}")
         base = cls()
         z_arm = base.h_wcog if ee_height == "table5" else base.h_pl + base.h_wcog
         return dataclasses.replace(base, z_arm=z_arm)
@@ -152,7 +152,7 @@ class RobotParams:
         """Named preset: ``"paper"`` or ``"paper-eq40"``."""
         presets = {"paper": lambda: cls.paper(), "paper-eq40": lambda: cls.paper("eq40")}
         if name not in presets:
-            raise ValueError(f"RobotParams preset: expected one of {sorted(presets)}, got {name!r}")
+            raise ConfigError(f"RobotParams preset: expected one of {sorted(presets)}, got {name!r}")
         return presets[name]()
 
     @property
@@ -173,7 +173,7 @@ class RobotParams:
         """Copy with some fields changed (validated); unknown names raise."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
-            raise ValueError(f"RobotParams: unknown field(s) {sorted(unknown)}")
+            raise ConfigError(f"RobotParams: unknown field(s) {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:

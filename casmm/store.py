@@ -5,25 +5,44 @@ Three things every long job needs, written once:
 * :func:`digest` — a stable content key (sha256) of expressions, settings, arrays and files, so a
   cached result is reused only for the identical computation and a code change recomputes it;
 * :class:`ArrayCache` — content-addressed ``.npz`` files (one run's arrays and a JSON
-  provenance record), written atomically, so a killed job leaves no half file behind;
+  provenance record), written atomically, so a killed job leaves no half file behind; a file
+  damaged anyway (by hand, a full disk) is a cache miss, never an exception;
 * :class:`RowStore` — an append-only JSON-lines file of finished rows keyed by their digest:
-  a resumed job skips what is done, a line cut by a kill is ignored, and rows computed by other
-  source (a ``stamp`` that differs) are discarded instead of mixed with new ones.
+  a resumed job skips what is done, a line cut by a kill is dropped, rows computed by other
+  source (a ``stamp`` that differs) are discarded instead of mixed with new ones, and one
+  writer at a time holds the file (a second one is refused with an error naming the file).
 
 Plus :func:`atomic_write_text` / :func:`atomic_write_bytes` for the reports themselves.
+
+Faults (kill at any instant, a second writer, a damaged file) and what each leaves behind are
+listed in the :class:`RowStore` docstring; ``tests/test_store.py`` and
+``tests/reliability/test_store_kill.py`` check them.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
 import json
 import os
 import tempfile
+import time
+import weakref
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["digest", "source_digest", "atomic_write_text", "atomic_write_bytes", "ArrayCache", "RowStore"]
+from casmm.errors import ConfigError
+
+__all__ = ["STALE_TMP_S", "ArrayCache", "RowStore", "atomic_write_bytes", "atomic_write_text", "digest",
+           "source_digest"]
+
+#: A temporary file of an atomic write (``.NAME.*.tmp``, ``.KEY.*.npz``) older than this (s) is the
+#: leftover of a killed writer and is removed by the next write to the same place: no write of
+#: casmm takes an hour.
+STALE_TMP_S = 3600.0
 
 
 def _feed(h, part) -> None:
@@ -65,16 +84,42 @@ def source_digest(root, names, salt: str = "") -> str:
     return h.hexdigest()
 
 
+def _remove_stale(folder: Path, pattern: str) -> None:
+    """Remove files matching ``pattern`` in ``folder`` older than :data:`STALE_TMP_S` (orphans of kills)."""
+    now = time.time()
+    try:
+        candidates = list(folder.glob(pattern))
+    except OSError:
+        return
+    for p in candidates:
+        try:
+            if now - p.stat().st_mtime > STALE_TMP_S:
+                p.unlink()
+        except OSError:
+            pass  # removed meanwhile, or not ours to remove
+
+
+def _umask_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file (0o666 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary sibling and ``os.replace``.
 
-    A reader (or a rerun after a kill) sees the old file or the new one, never a part.
+    A reader (or a rerun after a kill) sees the old file or the new one, never a part. The
+    temporary sibling (``.NAME.*.tmp``) of a writer killed more than :data:`STALE_TMP_S` ago is
+    removed here.
     """
     path = Path(path)
+    _remove_stale(path.parent, f".{path.name}.*.tmp")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, _umask_mode())  # mkstemp makes it private; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -111,18 +156,25 @@ class ArrayCache:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files if k != "__meta__"}
                 meta = json.loads(str(z["__meta__"])) if "__meta__" in z.files else {}
-        except (OSError, ValueError, KeyError, EOFError):
-            return None  # cut by a kill before the rename (cannot happen) or damaged by hand
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            # damaged by hand, a full disk or a bad block (a kill cannot: the file is renamed
+            # into place complete): truncated -> BadZipFile, zeroed data -> BadZipFile (CRC),
+            # zeroed header or junk -> ValueError (not an .npz), empty -> EOFError
+            return None
+        if not isinstance(meta, dict):
+            return None
         return arrays, meta
 
     def put(self, key: str, arrays: dict, meta: dict | None = None) -> Path:
         """Store ``arrays`` (name -> array) and ``meta`` under ``key``, atomically."""
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.path(key)
+        _remove_stale(self.folder, ".*.npz")  # temporaries of killed puts (entries have no leading dot)
         fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".npz", dir=self.folder)
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, __meta__=json.dumps(meta or {}, default=str), **arrays)
+            os.chmod(tmp, _umask_mode())
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -130,8 +182,13 @@ class ArrayCache:
         return path
 
 
+# Open RowStores of this process by the (device, inode) of their file: a new store on the same
+# file takes the lock over from an older one instead of being refused by its own process.
+_OPEN_STORES: dict[tuple[int, int], weakref.ref] = {}
+
+
 class RowStore:
-    """Append-only JSON-lines store of finished rows, keyed by ``row["key"]``.
+    """Append-only JSON-lines store of finished rows, keyed by ``row["key"]``, one writer at a time.
 
     Parameters
     ----------
@@ -142,7 +199,9 @@ class RowStore:
         The first line of the file records it; rows written under another stamp are discarded
         when the store is opened, so a resume never mixes numbers from different code.
     fresh : bool
-        Discard every stored row.
+        Discard every stored row (also the way to start over from a damaged file).
+    wait : bool
+        If another process holds the file, wait for it to finish instead of raising.
 
     Attributes
     ----------
@@ -150,30 +209,149 @@ class RowStore:
         Rows added in this process, and rows handed back by :meth:`get`.
     discarded : int
         Rows dropped when opening (stale stamp or ``fresh``).
+    dropped_tail : int
+        Bytes of a last line cut by a kill, removed when opening (0 normally).
+
+    Raises
+    ------
+    ConfigError
+        Another process holds the file (and ``wait`` is false); the file cannot be opened
+        (a folder, no permission); or it is damaged (not UTF-8, a complete line that is not a
+        JSON row, e.g. a foreign file). Each message names the file and the way out.
+
+    Notes
+    -----
+    Faults and what they leave:
+
+    * **Kill at any instant.** A row is one ``write`` of ``json + "\\n"`` followed by ``fsync``,
+      so a kill leaves every earlier row whole and at most a partial last line without its
+      newline. Opening drops that tail (truncating the file, so the next row does not glue onto
+      it): the rows read back are exactly the rows whose ``add`` returned, plus possibly the one
+      being written if its line was complete. Discarding (stale stamp, ``fresh``) rewrites the
+      file in place; a kill then leaves the old rows, an empty file or the new header, each of
+      which opens correctly.
+    * **Two writers.** The store holds an exclusive ``fcntl.flock`` on the file itself for its
+      lifetime (until :meth:`close`, the end of a ``with`` block, or garbage collection / process
+      exit, which releases it even after SIGKILL). A second process is refused with a
+      :class:`~casmm.errors.ConfigError` naming the file, unless ``wait=True``. Refusing is the
+      default because two runs on one output folder would compute every row twice. In one process,
+      a new store on the same file takes the lock over and the older object is closed. On a
+      filesystem without ``flock`` (some NFS) the store works unlocked.
+    * **The file replaced or deleted while open.** :meth:`add` notices (the path no longer names
+      the locked file) and raises instead of appending to a file nobody will read.
+    * **Damaged file** (a complete line that is not a JSON row: edited by hand, a foreign file, a
+      disk error): refused with the file and line named; ``fresh=True`` (a study's ``--fresh``) or
+      deleting the file starts over. A stale stamp discards without reading the rows.
     """
 
-    def __init__(self, path, stamp: str | None = None, fresh: bool = False):
+    def __init__(self, path, stamp: str | None = None, fresh: bool = False, wait: bool = False):
         self.path = Path(path)
         self.stamp = stamp
         self.rows: dict = {}
-        self.computed = self.reused = self.discarded = 0
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        lines = self.path.read_text().splitlines() if self.path.exists() else []
-        header = _parse(lines[0]) if lines else None
+        self.computed = self.reused = self.discarded = self.dropped_tail = 0
+        self._fd: int | None = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
+        except OSError as exc:
+            raise ConfigError(f"results store {self.path}: cannot be opened for writing "
+                              f"({exc.strerror or exc}); remove it or choose another output folder") from None
+        try:
+            self._lock(fd, wait)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd = fd
+        try:
+            self._read(fresh)
+        except BaseException:
+            self.close()
+            raise
+
+    # ---- opening
+
+    def _lock(self, fd: int, wait: bool) -> None:
+        st = os.fstat(fd)
+        ident = (st.st_dev, st.st_ino)
+        older = _OPEN_STORES.get(ident)
+        older = older() if older is not None else None
+        if older is not None:
+            older.close()  # the same process opens the file again: the newest object is the writer
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"results store {self.path}: another run holds it (locked for writing); "
+                              f"wait for that run to finish, or give this run another output folder") from None
+        except OSError as exc:
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                raise
+            # no flock on this filesystem: the appends are still whole lines, only unguarded
+        self._ident = ident
+        _OPEN_STORES[ident] = weakref.ref(self)
+
+    def _read(self, fresh: bool) -> None:
+        raw = self._read_all()
+        if fresh:
+            self.discarded = raw.count(b"\n") - (1 if raw.startswith(b'{"__stamp__"') else 0)
+            self._rewrite()
+            return
+        # a last line without its newline is a row cut by a kill: drop it from the file too, so the
+        # next append starts on a line of its own
+        end = raw.rfind(b"\n") + 1
+        if end < len(raw):
+            self.dropped_tail = len(raw) - end
+            os.ftruncate(self._fd, end)
+            raw = raw[:end]
+        if not raw:
+            self._rewrite()  # new, or emptied by a kill right after it was created
+            return
+        try:
+            lines = raw.decode("utf-8").splitlines()
+        except UnicodeDecodeError as exc:
+            raise self._damaged(f"is not UTF-8 text (byte {exc.start})") from None
+        header = _parse(lines[0])
         has_header = isinstance(header, dict) and "__stamp__" in header
-        old_stamp = header["__stamp__"] if has_header else None
+        if not has_header and not (isinstance(header, dict) and "key" in header):
+            # neither a header nor a row (of a header-less store): never discard a foreign file
+            raise self._damaged("line 1 is neither a store header nor a JSON row with a 'key'")
         body = lines[1:] if has_header else lines
-        if fresh or old_stamp != stamp:
+        if (header["__stamp__"] if has_header else None) != self.stamp:
             self.discarded = sum(1 for ln in body if ln.strip())
             self._rewrite()
-        else:
-            for line in body:
-                row = _parse(line)
-                if isinstance(row, dict) and "key" in row:
-                    self.rows[row["key"]] = row
+            return
+        first = 2 if has_header else 1
+        for n, line in enumerate(body, start=first):
+            if not line.strip():
+                continue
+            row = _parse(line)
+            if not (isinstance(row, dict) and "key" in row):
+                raise self._damaged(f"line {n} is not a JSON row with a 'key'")
+            self.rows[row["key"]] = row
+
+    def _read_all(self) -> bytes:
+        os.lseek(self._fd, 0, os.SEEK_SET)
+        chunks = []
+        while chunk := os.read(self._fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    def _damaged(self, what: str) -> ConfigError:
+        return ConfigError(f"results store {self.path} {what}: the file is damaged or not a results store; "
+                           f"rerun with --fresh (fresh=True) to start it over, or delete the file")
 
     def _rewrite(self) -> None:
-        atomic_write_text(self.path, json.dumps({"__stamp__": self.stamp}) + "\n")
+        # in place, not by rename: the lock is on this file. A kill in between leaves an empty file
+        # or a header without its newline, both of which open as a new store.
+        os.ftruncate(self._fd, 0)
+        self._append(json.dumps({"__stamp__": self.stamp}) + "\n")
+
+    def _append(self, line: str) -> None:
+        data = line.encode()
+        while data:  # O_APPEND: every write lands at the end; loop only on a short write
+            data = data[os.write(self._fd, data):]
+        os.fsync(self._fd)
+
+    # ---- use
 
     def __contains__(self, key) -> bool:
         return key in self.rows
@@ -188,24 +366,66 @@ class RowStore:
         return row
 
     def add(self, row: dict) -> dict:
-        """Append ``row`` (must have a ``key``) and flush it to disk before returning."""
-        if "key" not in row:
+        """Append ``row`` (a dict with a ``key``) and ``fsync`` it before returning.
+
+        A row added again under the same key replaces the earlier one (the later line wins when
+        the file is read back).
+
+        Raises
+        ------
+        ValueError
+            ``row`` has no ``key`` or is not JSON-serialisable.
+        ConfigError
+            The store was closed, or its file was deleted or replaced since it was opened.
+        """
+        if not isinstance(row, dict) or "key" not in row:
             raise ValueError("RowStore.add: a row needs a 'key'")
+        if self._fd is None:
+            raise ConfigError(f"results store {self.path}: closed (another RowStore of this process took it over, "
+                              f"or close() was called); open it again")
+        line = json.dumps(row, default=float) + "\n"  # serialise first: a bad row writes nothing
+        try:
+            st = os.stat(self.path)
+            same = (st.st_dev, st.st_ino) == self._ident
+        except OSError:
+            same = False
+        if not same:
+            raise ConfigError(f"results store {self.path}: the file was deleted or replaced while this run "
+                              f"was writing it; rerun to resume from what is there")
+        self._append(line)
         self.computed += 1
         self.rows[row["key"]] = row
-        with open(self.path, "a") as fh:
-            fh.write(json.dumps(row, default=float) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
         return row
 
     def values(self) -> list:
         """Stored rows in the order they were first written."""
         return list(self.rows.values())
 
+    def close(self) -> None:
+        """Release the file (and its lock); later :meth:`add` calls raise. Idempotent."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            ref = _OPEN_STORES.get(self._ident)
+            if ref is not None and ref() is self:
+                del _OPEN_STORES[self._ident]
+            os.close(fd)  # releases the flock
+
+    def __enter__(self) -> RowStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        if getattr(self, "_fd", None) is not None:
+            try:
+                self.close()
+            except (OSError, AttributeError, TypeError):
+                pass  # interpreter shutdown: the OS closes the descriptor anyway
+
 
 def _parse(line: str):
     try:
         return json.loads(line)
     except json.JSONDecodeError:
-        return None  # a line cut by an interruption
+        return None

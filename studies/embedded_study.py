@@ -766,4 +766,6 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from casmm.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, "embedded_study"))

@@ -364,4 +364,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from casmm.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, "gain_study"))

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -197,7 +198,8 @@ def test_concurrent_processes_compile_once(tmp_path):
     reuser_log = results[compiles.index(0)][1]
     assert "compiled by another process" in reuser_log or "cache hit" in reuser_log
     (entry,) = _entries(cache)
-    assert sorted(p.name for p in entry.iterdir()) == [".lock", "librace_sim.so", "race_sim.c"]
+    assert sorted(p.name for p in entry.iterdir()) == [".lock", "librace_sim.so", "librace_sim.so.sha256",
+                                                       "race_sim.c"]
     assert not [p for p in cache.iterdir() if p.name.startswith(".tmp")]
 
 
@@ -229,7 +231,8 @@ def test_partial_or_corrupt_entry_is_rebuilt(tmp_path, rng):
     assert so.read_bytes() == good
 
     _replace_bytes(so, b"\x7fELF truncated")  # present but not loadable
-    check()
+    with pytest.warns(cm.DamagedCacheWarning, match=r"libsxf\.so \(size 14 B, recorded"):
+        check()
     assert so.read_bytes() == good
 
     # a loadable library with another interface under the same name
@@ -238,8 +241,149 @@ def test_partial_or_corrupt_entry_is_rebuilt(tmp_path, rng):
     compile_function(ca.Function("sxf", [x], [2 * x]), cache_dir=other_cache)
     (other_entry,) = _entries(other_cache)
     _replace_bytes(so, (other_entry / "libsxf.so").read_bytes())
-    check()
+    with pytest.warns(cm.DamagedCacheWarning, match="damaged cache entry"):
+        check()
     assert so.read_bytes() == good
+
+
+# --- integrity: damaged libraries are never loaded --------------------------------------------
+
+_DAMAGE_CHILD = textwrap.dedent("""
+    import sys, warnings
+    import numpy as np
+    import casmm.compiled as cm
+    from tests.test_compiled import _sx_function, _random_inputs, _outputs, _rel
+
+    warnings.simplefilter("always")
+    f = _sx_function()
+    g = cm.compile_function(f, cache_dir=sys.argv[1])
+    args = _random_inputs(f, np.random.default_rng(3))
+    print(max(_rel(a, b) for a, b in zip(_outputs(g, args), _outputs(f, args))))
+""")
+
+
+def _damage_child(cache):
+    """Load (or rebuild) the test library in a fresh process: a crash is a failed test, not a dead pytest."""
+    proc = subprocess.run([sys.executable, "-c", _DAMAGE_CHILD, str(cache)], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, f"child died with status {proc.returncode} (SIGBUS = -7, SIGSEGV = -11):\n{proc.stderr}"
+    return float(proc.stdout.split()[-1]), proc.stderr
+
+
+def _truncate(so):
+    os.truncate(so, so.stat().st_size // 2)
+
+
+def _zero_block(so):
+    # 8 KiB of zeros from byte 4096: the ELF program headers stay valid, so dlopen maps the file
+    # and the old cache crashed (SIGSEGV) when the zeroed code or relocations were touched
+    with open(so, "r+b") as fh:
+        fh.seek(4096)
+        fh.write(bytes(8192))
+
+
+def _empty(so):
+    so.write_bytes(b"")
+
+
+@codegen
+@pytest.mark.parametrize("damage", [_truncate, _zero_block, _empty], ids=["truncated", "zeroed-block", "empty"])
+def test_damaged_library_is_rebuilt_not_loaded(tmp_path, damage):
+    """Damaged in place (the parent never loads it): the next process warns, rebuilds, computes right.
+
+    Before the integrity record, the truncated library died with SIGBUS and the zeroed block with
+    SIGSEGV, on every run until the entry was deleted by hand.
+    """
+    err0, log = _damage_child(tmp_path)
+    assert err0 <= REL_TOL and "damaged" not in log
+    (entry,) = _entries(tmp_path)
+    so = entry / "libsxf.so"
+    good = so.read_bytes()
+    sha, size = (entry / "libsxf.so.sha256").read_text().split()
+    assert int(size) == len(good) and sha == cm.hashlib.sha256(good).hexdigest()
+
+    damage(so)
+    assert so.read_bytes() != good
+    err, log = _damage_child(tmp_path)
+    assert err <= REL_TOL
+    warning_lines = [ln for ln in log.splitlines() if "DamagedCacheWarning" in ln]
+    assert len(warning_lines) == 1 and str(so) in warning_lines[0] and "rebuilding it" in warning_lines[0], log
+    assert so.read_bytes() == good  # the same source, compiler and flags give the same library
+
+    _, log = _damage_child(tmp_path)  # and the rebuilt entry is a plain cache hit again
+    assert "DamagedCacheWarning" not in log
+
+
+@codegen
+def test_damaged_or_missing_record_rebuilds(tmp_path, rng, monkeypatch):
+    f = _sx_function()
+    compile_function(f, cache_dir=tmp_path)
+    (entry,) = _entries(tmp_path)
+    record = entry / "libsxf.so.sha256"
+    calls = []
+    run = cm._run_compiler
+    monkeypatch.setattr(cm, "_run_compiler", lambda cmd: (calls.append(cmd), run(cmd)))
+
+    record.unlink()  # an entry of an older casmm: rebuilt quietly
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        compile_function(f, cache_dir=tmp_path)
+    assert len(calls) == 1 and record.is_file()
+
+    record.write_text("not a record\n")
+    with pytest.warns(cm.DamagedCacheWarning, match="integrity record malformed"):
+        g = compile_function(f, cache_dir=tmp_path)
+    assert len(calls) == 2
+    args = _random_inputs(f, rng)
+    assert _rel(_outputs(g, args)[0], _outputs(f, args)[0]) <= REL_TOL
+
+
+def _dead_pid():
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid  # exited and reaped; reuse within the test is as unlikely as it is harmless
+
+
+@codegen
+def test_orphan_build_folders_are_removed(tmp_path):
+    """A compile killed midway leaves .tmp-*; the next use removes those whose owner is gone or that are old."""
+    host = cm.socket.gethostname()
+
+    def folder(name, owner=None, age_s=0.0):
+        p = tmp_path / name
+        p.mkdir()
+        (p / "sxf.c").write_text("/* half a build */")
+        if owner is not None:
+            (p / "owner").write_text(owner)
+        t = time.time() - age_s
+        os.utime(p, (t, t))
+        return p
+
+    dead = folder(".tmp-aaaaaaaaaaaa-dead", owner=f"{host} {_dead_pid()}")
+    old = folder(".tmp-bbbbbbbbbbbb-old", age_s=cm.STALE_TMP_S + 60)  # no owner record: the age rule
+    live = folder(".tmp-cccccccccccc-live", owner=f"{host} {os.getpid()}")  # a compile in progress
+    foreign = folder(".tmp-dddddddddddd-foreign", owner=f"another-host-{host} 1")  # pid means nothing here
+    young = folder(".tmp-eeeeeeeeeeee-young")
+    not_tmp = folder("notes-.tmp", age_s=cm.STALE_TMP_S + 60)
+    compile_function(_sx_function(), cache_dir=tmp_path)
+    assert not dead.exists() and not old.exists()
+    assert live.exists() and foreign.exists() and young.exists() and not_tmp.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp") and p not in (live, foreign, young)]
+
+
+@codegen
+def test_build_folder_records_its_owner(tmp_path, monkeypatch):
+    seen = []
+    run = cm._run_compiler
+
+    def spy(cmd):
+        build = Path(cmd[cmd.index("-o") + 1]).parent
+        seen.append((build / "owner").read_text().split())
+        run(cmd)
+
+    monkeypatch.setattr(cm, "_run_compiler", spy)
+    compile_function(_sx_function(), cache_dir=tmp_path)
+    assert seen == [[cm.socket.gethostname(), str(os.getpid())]]
 
 
 # --- derivatives ------------------------------------------------------------------------------

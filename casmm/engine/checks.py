@@ -28,7 +28,7 @@ import weakref
 import numpy as np
 
 from casmm.engine.scene import NAMES
-from casmm.errors import ConfigError
+from casmm.errors import ConfigError, MissingDependencyError
 from casmm.params import RobotParams
 
 __all__ = ["WHEEL_SIGN", "state_from_engine", "set_state", "velocity_map", "nonholonomic_slip",
@@ -40,11 +40,12 @@ WHEEL_SIGN = 1.0
 
 
 def require_mujoco():
-    """The ``mujoco`` module, or an ImportError that says how to install it (an optional dependency)."""
+    """The ``mujoco`` module, or a :class:`~casmm.errors.MissingDependencyError` saying how to install it."""
     try:
         import mujoco
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError("casmm.engine needs MuJoCo: pip install mujoco (the 'test' extra)") from exc
+    except ImportError as exc:
+        raise MissingDependencyError("casmm.engine needs MuJoCo: pip install 'casmm[engine]' "
+                                     "(make test and make reproduce install it)") from exc
     return mujoco
 
 

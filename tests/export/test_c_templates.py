@@ -1,6 +1,7 @@
 """The C frame of an export is package data: every template file is found through importlib.resources
 and substitutes with the keys casmm.export writes (and only those)."""
 
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -50,3 +51,24 @@ def test_read_template_keeps_the_bytes():
         raw = resources.files("casmm.export").joinpath("templates", filename).read_bytes().decode()
         assert getattr(c_templates, name).template == raw
         assert "\r" not in raw  # no newline translation can change the generated C
+
+
+def _status_enum() -> dict:
+    """name -> value of the casmm_status enum in the header template."""
+    body = re.search(r"typedef enum casmm_status \{(.*?)\} casmm_status;", c_templates.EXPORT_H.template, re.S)
+    assert body, "casmm_export.h.in defines no casmm_status enum"
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"(CASMM_\w+) = (-?\d+)", body.group(1))}
+
+
+def test_status_codes_are_distinct_and_documented():
+    """Every status of the header is in docs/export.md's table with its value, and nothing else is."""
+    codes = _status_enum()
+    assert codes["CASMM_OK"] == 0 and len(set(codes.values())) == len(codes) >= 7
+    assert all(v < 0 for k, v in codes.items() if k != "CASMM_OK")  # > 0 is left to the generated code
+    docs = (ROOT / "docs" / "export.md").read_text()
+    section = docs[docs.index("## Status codes"):docs.index("## Memory, reentrancy")]
+    table = {m.group(1): int(m.group(2)) for m in re.finditer(r"^\| `(CASMM_\w+)` \| (-?\d+) \|", section, re.M)}
+    assert table == codes
+    c_src = c_templates.EXPORT_C.template
+    for name in codes:  # each has a name for messages
+        assert f'case {name}: return "{name}";' in c_src, name
