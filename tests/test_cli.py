@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from casmm import __version__
 from casmm.cli import main
 from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
@@ -20,6 +21,7 @@ def test_report_prints_readings_and_tip(capsys):
 def test_simulate_json_has_the_contract_keys(capsys):
     assert main(["simulate", "--controller", "robust", "--condition", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
+    assert (data.pop("schema"), data.pop("casmm_version")) == ("casmm-simulate-1", __version__)
     assert list(data) == list(METRIC_KEYS) + list(SELF_MOTION_KEYS)   # today's keys in their order, then the new
     assert data["max_force_err"] < 0.017
     # the paper's plant (14) has no null space: the joint rates never leave the row space of J_jt (round-off)
@@ -31,15 +33,13 @@ def test_simulate_json_has_the_contract_keys(capsys):
     (["simulate", "--condition", "3"], "invalid choice: '3'"),
     (["simulate", "--plant", "rigid"], "invalid choice: 'rigid'"),
     (["simulate", "--gains", "/nonexistent/g.json"], "not found"),
-    (["simulate", "--substeps", "0"], "SimOptions.substeps"),
+    (["simulate", "--substeps", "0"], "argument --substeps: expected an integer in [1, 100], got '0'"),
     (["simulate", "--null-space", "spin"], "invalid choice: 'spin'"),
     (["simulate", "--k-ns", "2"], "--k-ns: the null-space term is off"),
     (["simulate", "--null-space", "damp", "--k-ns", "-1"], "--k-ns: expected a finite number > 0"),
 ])
 def test_bad_simulate_input_is_one_line_error(argv, match, capsys):
-    with pytest.raises(SystemExit) if "invalid choice" in match else _nullcontext():
-        rc = main(argv)
-        assert rc == 2
+    assert main(argv) == 2      # argparse errors too: main returns the status, never raises SystemExit
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and match in err
 
@@ -85,7 +85,9 @@ TASK_PLANT_HEADING_RANGE = 3.4
 
 def _simulate_json(capsys, *argv):
     assert main(["simulate", "--plant", "joint", "--json", *argv]) == 0
-    return json.loads(capsys.readouterr().out)
+    data = json.loads(capsys.readouterr().out)
+    assert data.pop("schema") == "casmm-simulate-1" and data.pop("casmm_version") == __version__
+    return data
 
 
 @pytest.mark.parametrize("mode", ["off", "damp", "heading"])
@@ -121,14 +123,6 @@ def test_module_entry_point():
     assert "eq40" in r.stdout
 
 
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
-
-
 def test_commands_are_listed_in_help_order():
     from casmm.cli import COMMANDS, build_parser
 
@@ -138,8 +132,9 @@ def test_commands_are_listed_in_help_order():
     assert list(sub.choices) == names
 
 
-@pytest.mark.parametrize("error", ["ConfigError", "DivergenceError", "CompileError", "CliError"])
-def test_any_casmm_error_is_one_line_exit_2(error, monkeypatch, capsys):
+@pytest.mark.parametrize("error,status", [("ConfigError", 2), ("DivergenceError", 3), ("EngineDiverged", 3),
+                                          ("CompileError", 2), ("CliError", 2)])
+def test_any_casmm_error_is_one_line_with_its_exit_status(error, status, monkeypatch, capsys):
     import casmm.commands.report as report_cmd
     import casmm.errors
 
@@ -147,7 +142,7 @@ def test_any_casmm_error_is_one_line_exit_2(error, monkeypatch, capsys):
         raise getattr(casmm.errors, error)(f"{error}: what went wrong\nsecond line")
 
     monkeypatch.setattr(report_cmd, "_run", fail)
-    assert main(["report"]) == 2
+    assert main(["report"]) == status
     assert capsys.readouterr().err == f"casmm report: error: {error}: what went wrong\n"
 
 

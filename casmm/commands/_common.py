@@ -1,21 +1,62 @@
 """What several ``casmm`` sub-commands share: output folders, metric printing, the gains,
-condition and null-space options, and progress lines on stderr.
+condition and null-space options, progress lines on stderr, the option types that check a value
+before any work starts, the exit statuses and the one JSON writer of the commands.
 
 Every helper raises :class:`casmm.errors.CliError` (or another :class:`casmm.errors.CasmmError`)
-for a user error; :func:`casmm.cli.main` prints it as one line with exit status 2.
+for a user error; :func:`casmm.cli.main` prints it as one line with exit status 2 (docs/cli.md).
+The option types (:func:`real`, :func:`whole`, :func:`path_arg`, :func:`gains_spec`) raise
+``argparse.ArgumentTypeError``, which the parser prints as ``argument --opt: expected ..., got '...'``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
 from casmm.errors import CliError, ConfigError
 
-__all__ = ["out_dir", "print_metrics", "add_gains_option", "add_condition_option", "gains_from_option",
-           "scenario_for_condition", "progress_printer", "CONDITION_CHOICES", "add_null_space_option",
-           "null_space_from_options", "with_null_space_option"]
+__all__ = [
+    "CONDITION_CHOICES",
+    "EXIT_BAD_INPUT",
+    "EXIT_NEGATIVE",
+    "EXIT_NUMERICAL",
+    "EXIT_OK",
+    "MAX_PATH_COMPONENT",
+    "add_condition_option",
+    "add_gains_option",
+    "add_null_space_option",
+    "gains_from_option",
+    "gains_spec",
+    "json_document",
+    "null_space_from_options",
+    "out_dir",
+    "path_arg",
+    "print_json",
+    "print_metrics",
+    "progress_printer",
+    "real",
+    "reject_inapplicable",
+    "scenario_for_condition",
+    "whole",
+    "with_null_space_option",
+]
+
+#: Exit statuses of every command (docs/cli.md, "Exit statuses"); :func:`casmm.cli.run_reporting_errors`
+#: maps exception types onto them, a command returns :data:`EXIT_NEGATIVE` itself.
+EXIT_OK = 0
+#: bad input: a CasmmError (ConfigError, CliError, ...), an argparse error, an unreadable file
+EXIT_BAD_INPUT = 2
+#: a numerical failure: a run diverged (DivergenceError, EngineDiverged)
+EXIT_NUMERICAL = 3
+#: ran, answer negative: ``tune`` found no feasible gains, ``verify --require-valid`` no valid certificate
+EXIT_NEGATIVE = 4
+
+#: Longest file-name component (bytes) of Linux/macOS file systems; longer gives ENAMETOOLONG.
+MAX_PATH_COMPONENT = 255
 
 #: ``--condition`` values: 1 = 0.5x, 2 = 8x the Section 4 disturbance, 0 = none.
 CONDITION_CHOICES = ("0", "1", "2")
@@ -42,18 +83,150 @@ def out_dir(path: str, option: str = "--out") -> Path:
     return out
 
 
-def print_metrics(metrics: dict, keys, as_json: bool) -> None:
-    """Print ``metrics[k]`` for ``keys``: one JSON object, or one aligned ``name value`` line each."""
+def json_document(obj: dict, schema: str) -> dict:
+    """``obj`` stamped ``{"schema": schema, "casmm_version": ..., **obj}``, non-finite numbers encoded.
+
+    The one encoding of casmm's JSON (docs/cli.md, "JSON"): NaN, +inf and -inf become the strings
+    ``"NaN"``, ``"Infinity"``, ``"-Infinity"`` (:func:`casmm.control.gains.encode_nonfinite`).
+    """
+    from casmm.control.gains import casmm_version, encode_nonfinite
+
+    return encode_nonfinite({"schema": schema, "casmm_version": casmm_version(), **obj})
+
+
+def print_json(obj: dict, schema: str, indent: int | None = None) -> None:
+    """Print :func:`json_document` of ``obj`` as strict JSON (``allow_nan=False``) on stdout."""
+    print(json.dumps(json_document(obj, schema), indent=indent, allow_nan=False))
+
+
+def print_metrics(metrics: dict, keys, as_json: bool, schema: str = "casmm-metrics-1") -> None:
+    """Print ``metrics[k]`` for ``keys``: one JSON object (:func:`print_json`, stamped with ``schema``),
+    or one aligned ``name value`` line each."""
     if as_json:
-        print(json.dumps({k: metrics[k] for k in keys}))
+        print_json({k: metrics[k] for k in keys}, schema)
     else:
         for k in keys:
             print(f"{k:18s} {metrics[k]:.6g}")
 
 
+def _got(text) -> str:
+    text = str(text)
+    return repr(text if len(text) <= 40 else text[:37] + "...")
+
+
+def real(low: float | None = None, high: float | None = None, *, low_open: bool = True, unit: str = ""):
+    """An argparse ``type``: a finite float in ``(low, high]`` (``[low, high]`` with ``low_open=False``).
+
+    NaN, inf, booleans (``true``) and anything ``float`` does not read are refused with one line
+    naming the expected form; argparse adds the option's name.
+    """
+    form = "a finite number" + (f" of {unit}" if unit else "")
+    if low is not None:
+        form += f" {'>' if low_open else '>='} {low:g}"
+    if high is not None:
+        form += f"{' and' if low is not None else ''} <= {high:g}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {form}, got {_got(text)}") from None
+        if not math.isfinite(v) or (low is not None and (v <= low if low_open else v < low)) \
+                or (high is not None and v > high):
+            raise argparse.ArgumentTypeError(f"expected {form}, got {_got(text)}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
+def whole(low: int | None = None, high: int | None = None, what: str = "an integer"):
+    """An argparse ``type``: an integer in ``[low, high]``; ``1e6`` (an integral float) is read as 1000000.
+
+    Integral floats are accepted so that a resource limit (``--samples 1e9``) answers with the limit
+    rather than with "not an integer".
+    """
+    form = what + (f" >= {low}" if low is not None and high is None else "") \
+        + (f" in [{low}, {high}]" if low is not None and high is not None else "")
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except (TypeError, ValueError):
+            try:
+                f = float(text)
+            except (TypeError, ValueError):
+                f = math.nan
+            if not (math.isfinite(f) and f.is_integer()):
+                raise argparse.ArgumentTypeError(f"expected {form}, got {_got(text)}") from None
+            v = int(f)
+        if (low is not None and v < low) or (high is not None and v > high):
+            raise argparse.ArgumentTypeError(f"expected {form}, got {_got(text)}")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def check_path_text(text: str, what: str = "a path") -> str:
+    """``text`` if it can name a file: not empty, no NUL byte, no component over 255 bytes.
+
+    Raises
+    ------
+    ValueError
+        One line saying which of the three (the callers turn it into their error type).
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"expected {what}, got an empty value")
+    if "\0" in text:
+        raise ValueError(f"expected {what}, got a value with a NUL byte")
+    try:
+        longest = max(len(os.fsencode(c)) for c in Path(text).parts)
+    except UnicodeEncodeError:
+        raise ValueError(f"expected {what} the file system can encode, got {_got(text)}") from None
+    if longest > MAX_PATH_COMPONENT:
+        raise ValueError(f"expected {what} whose components are <= {MAX_PATH_COMPONENT} bytes, got a "
+                         f"component of {longest} bytes")
+    return text
+
+
+def path_arg(what: str = "a path"):
+    """An argparse ``type`` for a file or folder name: :func:`check_path_text`."""
+    def parse(text: str) -> str:
+        try:
+            return check_path_text(text, what)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = "path"
+    return parse
+
+
+def gains_spec(text: str) -> str:
+    """An argparse ``type`` for ``--gains``/``--start``: ``paper`` or a gains file name (:func:`path_arg`).
+
+    An empty value is an error, never the paper's gains by another name.
+    """
+    if text == "paper":
+        return text
+    return path_arg("'paper' or a gains JSON file")(text)
+
+
+def reject_inapplicable(args, options: dict, why: str) -> None:
+    """Raise :class:`CliError` if one of ``options`` (``{dest: "--flag"}``) was given though ``why``.
+
+    An option counts as given when its value is neither None nor False, so the options checked
+    here default to None (or False for a flag) and the command fills in the real default.
+    """
+    for dest, flag in options.items():
+        value = getattr(args, dest)
+        if value is not None and value is not False:
+            raise CliError(f"{flag}: does not apply {why}")
+
+
 def add_gains_option(p, help: str, default: str | None = None) -> None:
     """Add ``--gains FILE`` (``paper`` or a gains file; read by :func:`gains_from_option`)."""
-    p.add_argument("--gains", metavar="FILE", default=default, help=help)
+    p.add_argument("--gains", metavar="FILE", default=default, type=gains_spec, help=help)
 
 
 def add_condition_option(p, help: str) -> None:
@@ -119,9 +292,9 @@ def add_null_space_option(p, file_option: str = "--gains") -> None:
                         "heading = damp plus a spring on the platform heading towards its value at t = 0. "
                         f"Default: the mode of the {file_option} file's \"null_space\" section, else off; "
                         "given explicitly, this option wins over the file")
-    p.add_argument("--k-ns", type=float, default=None, metavar="1/S",
+    p.add_argument("--k-ns", type=real(0), default=None, metavar="1/S",
                    help=f"null-space damping rate (default: the gains file's, else {d.k_ns:g})")
-    p.add_argument("--k-psi", type=float, default=None, metavar="NM/RAD",
+    p.add_argument("--k-psi", type=real(0, low_open=False), default=None, metavar="NM/RAD",
                    help=f"heading stiffness of --null-space heading (default: the gains file's, else {d.k_psi:g})")
 
 
@@ -167,6 +340,8 @@ def null_space_from_options(args, spec: str | None, scenario=None):
             continue
         if mode == "off":
             raise CliError(f"{opt}: the null-space term is off; add --null-space damp or heading")
+        if name == "k_psi" and mode == "damp":
+            raise CliError(f"{opt}: does not apply to --null-space damp (heading only)")
         low_ok = value > 0 if name == "k_ns" else value >= 0
         if not (math.isfinite(value) and low_ok):
             raise CliError(f"{opt}: expected a finite number {'> 0' if name == 'k_ns' else '>= 0'}, got {value:g}")

@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
-from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
-                                    print_metrics, scenario_for_condition, with_null_space_option)
+from casmm.commands._common import (
+    add_condition_option,
+    add_gains_option,
+    add_null_space_option,
+    gains_from_option,
+    print_metrics,
+    real,
+    reject_inapplicable,
+    scenario_for_condition,
+    whole,
+    with_null_space_option,
+)
 from casmm.errors import CliError, EngineDiverged
+
+#: Memory the engine's logs may take (bytes): one float64 per logged entry per control step,
+#: allocated before the run (casmm.engine.loop), so a refusal costs nothing.
+MAX_LOG_BYTES = 1 << 30
+#: Wall time of one 1 kHz control step, measured (`casmm engine --duration 2 --json`: 2000 steps in
+#: 0.27 s on the 2-core CI machine), used for the estimate in the refusal only.
+STEP_WALL_S = 1.4e-4
 
 
 def add_parser(sub) -> None:
@@ -22,26 +39,55 @@ def add_parser(sub) -> None:
     add_gains_option(p, "JSON gains file of the robust controller (as written by Gains.to_file); default Table 5")
     add_condition_option(p, "test condition: 1 = 0.5x, 2 = 8x the Section 4 disturbance; 0 = none")
     add_null_space_option(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated seconds (default: the scenario's 12 s)")
+    p.add_argument("--duration", type=real(0, unit="seconds"), default=None, metavar="S",
+                   help="simulated seconds (default: the scenario's 12 s); refused when the logs would exceed "
+                        f"{MAX_LOG_BYTES >> 30} GiB (~1500 s at 1 kHz)")
     p.add_argument("--force-measurement", default="algebraic", choices=["algebraic", "delayed"],
                    help="algebraic: the force loop solved within each step, as the paper's Simulink model and "
                         "`casmm simulate`; delayed: the controller sees the previous step's contact force "
                         "(a sampled sensor)")
-    p.add_argument("--control-rate", type=int, default=1000, metavar="HZ",
+    p.add_argument("--control-rate", type=whole(1000, 100_000), default=1000, metavar="HZ",
                    help="controller rate in Hz, a multiple of 1000 (default 1000; the engine steps at this rate)")
     p.add_argument("--half-linear-command", action="store_true",
                    help="cascade mode: halve the linear velocity command as the paper's Gazebo study did")
-    p.add_argument("--noise", type=float, nargs=3, default=None, metavar=("Q", "NU", "F"),
+    p.add_argument("--noise", type=real(0, low_open=False), nargs=3, default=None, metavar=("Q", "NU", "F"),
                    help="measurement noise standard deviations: q (m, rad), nu (rad/s), force (N)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise (default 0)")
+    p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the measurement noise (default 0)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (those of `casmm "
                                                        "simulate` in its order, then max_slip, max_penetration, "
                                                        "heading_range, max_null_speed)")
     p.set_defaults(func=_run)
 
 
+def check_resources(duration: float | None, control_rate: int) -> None:
+    """Refuse a run whose logs would exceed :data:`MAX_LOG_BYTES`, before anything is allocated.
+
+    Raises
+    ------
+    CliError
+        One line with the estimated memory and time and the options that lower them.
+    """
+    from casmm.engine.result import ENGINE_SIGNALS
+    from casmm.scenario import Scenario
+
+    T = Scenario.paper(1).trajectory.T3 if duration is None else duration
+    steps = T * control_rate
+    per_step = 8 * sum(size for _, size in ENGINE_SIGNALS)
+    need = steps * per_step
+    if need > MAX_LOG_BYTES:
+        hours = steps * STEP_WALL_S / 3600
+        raise CliError(f"--duration {T:g}: {steps:.3g} control steps need ~{need / 2**30:.3g} GiB of logs "
+                       f"(~{hours:.3g} h), over the {MAX_LOG_BYTES >> 30} GiB limit; lower --duration (at most "
+                       f"{MAX_LOG_BYTES / per_step / control_rate:.0f} s at {control_rate} Hz) or --control-rate")
+
+
 def _run(args) -> int:
+    if args.control_rate % 1000:
+        raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
+    if args.mode != "cascade":
+        reject_inapplicable(args, {"half_linear_command": "--half-linear-command"},
+                            "in --mode torque (cascade mode only)")
+    check_resources(args.duration, args.control_rate)
     try:
         import mujoco  # noqa: F401  (optional dependency: fail with one line, not a traceback)
     except ImportError:
@@ -52,11 +98,6 @@ def _run(args) -> int:
     from casmm.control import make_controller
     from casmm.engine.loop import ENGINE_METRIC_KEYS, EngineLoop, EngineOptions
     from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
-
-    if args.duration is not None and not args.duration > 0:
-        raise CliError(f"--duration: expected a number of seconds > 0, got {args.duration}")
-    if args.control_rate <= 0 or args.control_rate % 1000:
-        raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
     gains, _ = gains_from_option(args.gains, "robust")
     scenario = scenario_for_condition(args.condition)
     controller = with_null_space_option(make_controller("robust", gains), args, args.gains, scenario)
@@ -68,8 +109,10 @@ def _run(args) -> int:
         opts = replace(opts, cascade=replace(opts.cascade, linear_command_scale=0.5))
     try:
         res = EngineLoop(controller, scenario, opts).run(args.duration)
-    except EngineDiverged as exc:
-        raise CliError(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)") from None
+    except EngineDiverged as exc:   # a numerical failure: exit status 3 (casmm.cli.EXIT_CODES)
+        raise EngineDiverged(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)",
+                             exc.result) from None
     m = res.metrics()
-    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS + tuple(SELF_MOTION_KEYS), args.json)
+    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS + tuple(SELF_MOTION_KEYS), args.json,
+                  schema="casmm-engine-1")
     return 0

@@ -2,22 +2,41 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
-                                    null_space_from_options, out_dir, scenario_for_condition)
+from casmm.commands._common import (
+    add_condition_option,
+    add_gains_option,
+    add_null_space_option,
+    gains_from_option,
+    null_space_from_options,
+    out_dir,
+    path_arg,
+    print_json,
+    real,
+    scenario_for_condition,
+    whole,
+)
 from casmm.errors import CliError
 from casmm.modes import CONTROLLER_NAMES, PLANTS
 
+#: Most samples of the Python reference closed loop: its state and outputs (~70 float64 a sample)
+#: are held in memory before data/ is written, so 1e6 samples is ~0.5 GB; 1000 s at 1 kHz.
+MAX_STEPS = 1_000_000
+#: Bytes a reference sample holds (state + outputs, float64), for the estimate in the refusal.
+STEP_BYTES = 70 * 8
+_positive_int = whole(1, None, "a whole number of samples")
 
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of samples >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number of samples >= 1, got {n}")
+
+def check_steps(steps: int | None, rate: float) -> int:
+    """The reference loop's sample count (default: the 12 s scenario at ``rate``), refused above :data:`MAX_STEPS`."""
+    from casmm.scenario import Scenario
+
+    n = steps if steps is not None else round(Scenario.paper(1).trajectory.T3 * rate)
+    if n > MAX_STEPS:
+        opt = "--steps" if steps is not None else "--rate (the default --steps is the 12 s scenario at --rate)"
+        raise CliError(f"{opt}: {n:.3g} reference samples need ~{n * STEP_BYTES / 2**30:.3g} GiB; at most "
+                       f"{MAX_STEPS}, lower --steps or --rate")
     return n
 
 
@@ -30,7 +49,7 @@ def add_parser(sub) -> None:
                     "for a static library and a test harness, reference data from the Python loop and a JSON "
                     "manifest. The folder is written elsewhere first and renamed into place, so a failure "
                     "leaves nothing behind. See docs/export.md.")
-    p.add_argument("--out", required=True, metavar="DIR",
+    p.add_argument("--out", required=True, metavar="DIR", type=path_arg("a folder name"),
                    help="destination folder (e.g. build/export); an earlier export there is replaced")
     p.add_argument("--controller", default="robust", choices=list(CONTROLLER_NAMES),
                    help="robust: the paper's eqs. (15)-(25); model-based: the computed-torque comparison law")
@@ -42,12 +61,14 @@ def add_parser(sub) -> None:
     p.add_argument("--steps", type=_positive_int, default=None, metavar="N",
                    help="samples of the Python reference closed loop written to DIR/data (default: the whole "
                         "12 s scenario, 12000)")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+    p.add_argument("--rate", type=real(0, 1e7, unit="Hz"), default=1000.0, metavar="HZ",
                    help="control rate of the reference closed loop (default 1000; the C takes dt at run time). "
                         "The paper's gains need > 925 Hz on the task plant and ~2 kHz on the joint plant "
                         "(results/embedded_study.md)")
-    p.add_argument("--substeps", type=_positive_int, default=1, metavar="N",
+    p.add_argument("--substeps", type=whole(1, 100), default=1, metavar="N",
                    help="plant RK4 sub-steps per control sample (default 1)")
+    p.add_argument("--json", action="store_true",
+                   help="print a summary as one JSON object (schema casmm-export-1): the folder, files, reference metrics")
     add_condition_option(p, "scenario: 1 = 0.5x, 2 = 8x the Section 4 disturbance, 0 = none (default 1)")
     p.add_argument("--build", action="store_true",
                    help="also run make in the folder before publishing it (fails on any compiler warning)")
@@ -57,6 +78,7 @@ def add_parser(sub) -> None:
 def _run(args) -> int:
     from casmm.export import export
 
+    check_steps(args.steps, args.rate)
     gains, _ = gains_from_option(args.gains, args.controller)
     out = Path(args.out)
     parent = out.parent if str(out.parent) else Path(".")
@@ -67,14 +89,26 @@ def _run(args) -> int:
         raise CliError(f"--out {args.out}: folder is not writable {reason}") from None
     scenario = scenario_for_condition(args.condition)
     null_space, ns_gains = null_space_from_options(args, args.gains, scenario)
-    if not (args.rate > 0 and args.rate < 1e7):
-        raise CliError(f"--rate: expected a rate in Hz > 0, got {args.rate:g}")
     # an ExportError (a CasmmError) reaches casmm.cli.main, which prints its first line
     res = export(out, controller=args.controller, gains=gains, plant=args.plant, steps=args.steps,
                  scenario=scenario, dt=1.0 / args.rate, substeps=args.substeps, build=args.build,
                  null_space=null_space, null_space_gains=ns_gains)
-    _print_summary(res)
+    if args.json:
+        print_json(_summary(res), "casmm-export-1", indent=1)
+    else:
+        _print_summary(res)
     return 0
+
+
+def _summary(res) -> dict:
+    """What ``--json`` prints: where, what, and the reference loop's key numbers."""
+    m = res.manifest
+    ref = m["closed_loop"]["reference_metrics_python"] or {}
+    return {"out": str(res.path), "controller": m["controller"]["name"],
+            "null_space": m["controller"]["null_space"]["mode"], "plant": m["plant"]["fidelity"],
+            "dt": m["closed_loop"]["dt"], "files": sorted(m["files_sha256"]) + ["manifest.json"], "built": res.built,
+            "reference_metrics_python": ref, "diverged_at_s": ref.get("diverged_at_s"),
+            "next": f"make -C {res.path} && make -C {res.path} check"}
 
 
 def _print_summary(res) -> None:

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
-from casmm.commands._common import (add_condition_option, add_gains_option, add_null_space_option, gains_from_option,
-                                    print_metrics, scenario_for_condition, with_null_space_option)
-from casmm.errors import CliError
+from casmm.commands._common import (
+    add_condition_option,
+    add_gains_option,
+    add_null_space_option,
+    gains_from_option,
+    print_metrics,
+    scenario_for_condition,
+    whole,
+    with_null_space_option,
+)
+from casmm.errors import DivergenceError
 from casmm.modes import BACKENDS, CONTROLLER_NAMES, FORCE_MEASUREMENTS, PLANTS
 
 #: Contact models of the continuous loop (casmm.loop.ClosedLoop has no compliant wall).
@@ -33,11 +41,12 @@ def add_parser(sub) -> None:
     add_gains_option(p, "JSON gains file (as written by `casmm tune` or Gains.to_file); default: Table 5 "
                         "(robust) or docs/control.md defaults (model-based)")
     add_null_space_option(p)
-    p.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per 1 ms step (default 1)")
+    p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step (default 1, at most 100)")
     p.add_argument("--backend", default="vm", choices=list(BACKENDS),
                    help="vm: CasADi virtual machine; compiled: generated C (needs a C compiler)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (the Table 6 keys, "
-                                                       "then heading_range and max_null_speed)")
+                                                       "then heading_range and max_null_speed; schema "
+                                                       "casmm-simulate-1, docs/cli.md)")
     p.set_defaults(func=_run)
 
 
@@ -53,7 +62,7 @@ def _run(args) -> int:
     loop = ClosedLoop(controller, scenario, opts)
     try:
         res = loop.run(args.backend)
-    except FloatingPointError as exc:  # a diverged run (DivergenceError or NumPy's): one line
-        raise CliError(str(exc)) from None
-    print_metrics(res.metrics(), METRIC_KEYS + SELF_MOTION_KEYS, args.json)
+    except FloatingPointError as exc:  # NumPy's as well as casmm's: exit status 3 (casmm.cli.EXIT_CODES)
+        raise exc if isinstance(exc, DivergenceError) else DivergenceError(str(exc)) from None
+    print_metrics(res.metrics(), METRIC_KEYS + SELF_MOTION_KEYS, args.json, schema="casmm-simulate-1")
     return 0

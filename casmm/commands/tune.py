@@ -4,13 +4,72 @@ file that ``casmm simulate --gains FILE`` and ``casmm verify --gains FILE`` acce
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
-from casmm.commands._common import (add_null_space_option, gains_from_option, null_space_from_options, out_dir,
-                                    progress_printer)
+from casmm.commands._common import (
+    EXIT_NEGATIVE,
+    EXIT_OK,
+    add_null_space_option,
+    gains_from_option,
+    gains_spec,
+    null_space_from_options,
+    out_dir,
+    path_arg,
+    print_json,
+    progress_printer,
+    real,
+    reject_inapplicable,
+    whole,
+)
 from casmm.errors import CliError
 from casmm.modes import PLANTS
+
+#: ``--objective`` / ``--certificate`` choices: casmm.theory's OBJECTIVES and CERTIFICATES, written out so
+#: that building the parser does not import casmm.theory (~1 s); tests/commands/test_cli_conventions.py
+#: checks they are equal.
+OBJECTIVE_CHOICES = ("bound", "tracking")
+CERTIFICATE_CHOICES = ("analytic", "sdp", "linear-exact")
+#: Statuses of a feasible result (casmm.theory.synthesis): anything else is "ran, answer negative".
+FEASIBLE = ("ok", "certified")
+#: The search's time budget is a wall-clock limit; a day is the longest a command line should ask for.
+MAX_TIME_LIMIT_S = 86400.0
+#: Tracking-only options (default None/False so that "given" can be told from "default").
+TRACKING_ONLY = {"weights": "--weights", "method": "--method", "max_iter": "--max-iter", "span": "--span",
+                 "no_baseline": "--no-baseline"}
+#: Defaults of the tracking-only options.
+TRACKING_DEFAULTS = {"method": "slsqp", "max_iter": 20, "span": 100.0}
+
+
+def parse_weights(text: str | None) -> dict | None:
+    """The ``--weights`` JSON object: keys from SEARCH_METRICS, finite numbers >= 0, not all zero.
+
+    Raises
+    ------
+    CliError
+        Not JSON, not an object, an unknown key, a boolean/string/NaN/inf/negative weight, or all zero.
+    """
+    from casmm.theory.synthesis.problem import SEARCH_METRICS
+
+    if text is None:
+        return None
+    form = "a JSON object such as '{\"rmse_x\": 1, \"tec\": 0.5}' with keys from " + ", ".join(SEARCH_METRICS)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError):
+        raise CliError(f"--weights: not valid JSON; expected {form}") from None
+    if not isinstance(data, dict):
+        raise CliError(f"--weights: expected {form}, got a JSON {type(data).__name__}")
+    unknown = sorted(set(data) - set(SEARCH_METRICS))
+    if unknown:
+        raise CliError(f"--weights: unknown key(s) {unknown}; expected keys from {', '.join(SEARCH_METRICS)}")
+    for k, v in data.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) or v < 0:
+            raise CliError(f"--weights: {k} = {v!r}; expected a finite number >= 0 (a weight < 0 rewards error)")
+    if data and not any(float(v) > 0 for v in data.values()) and set(data) == set(SEARCH_METRICS):
+        raise CliError("--weights: every weight is 0; the objective would be constant")
+    return {k: float(v) for k, v in data.items()}
 
 
 def _out_file(path: str) -> Path:
@@ -23,19 +82,16 @@ def _out_file(path: str) -> Path:
 
 
 def _run(args) -> int:
-    from casmm.theory import CERTIFICATES, OBJECTIVES, RobotProblem, tune_bound, tune_tracking
+    from casmm.theory import RobotProblem, tune_bound, tune_tracking
 
-    if args.objective not in OBJECTIVES:
-        raise CliError(f"--objective: expected one of {', '.join(OBJECTIVES)}, got {args.objective!r}")
-    if args.certificate is not None and args.certificate not in CERTIFICATES:
-        raise CliError(f"--certificate: unknown certificate {args.certificate!r}; expected one of "
-                       f"{', '.join(CERTIFICATES)}")
+    if args.objective == "bound":
+        reject_inapplicable(args, TRACKING_ONLY, "to --objective bound (tracking only)")
+    for dest, value in TRACKING_DEFAULTS.items():
+        if getattr(args, dest) is None:
+            setattr(args, dest, value)
     if not (args.span == 0 or args.span > 1):
-        raise CliError(f"--span: expected a factor > 1, or 0 for the global bounds, got {args.span}")
-    if args.max_peak_torque is not None and not args.max_peak_torque > 0:
-        raise CliError(f"--max-peak-torque: expected a positive number of N m, got {args.max_peak_torque}")
-    if not 1 <= args.substeps <= 100:
-        raise CliError(f"--substeps: expected an integer in [1, 100], got {args.substeps}")
+        raise CliError(f"--span: expected a factor > 1, or 0 for the global bounds, got {args.span:g}")
+    weights = parse_weights(args.weights)
     out_path = _out_file(args.out)
     x0, _ = gains_from_option(args.start, "robust")
     from casmm.loop import SimOptions
@@ -52,9 +108,6 @@ def _run(args) -> int:
         report = {"objective": "bound", "result": res.to_dict()}
         best = res
     else:
-        weights = json.loads(args.weights) if args.weights else None
-        if weights is not None and not isinstance(weights, dict):
-            raise CliError("--weights: expected a JSON object such as '{\"rmse_x\": 1, \"tec\": 0.5}'")
         runs = tune_tracking(problem, weights=weights, max_peak_torque=args.max_peak_torque,
                              certificate=args.certificate, x0=x0, method=args.method, time_limit=args.time_limit,
                              max_iter=args.max_iter, baseline=not args.no_baseline, seed=args.seed,
@@ -71,16 +124,22 @@ def _run(args) -> int:
         from casmm.control.gains import NULL_SPACE_KEY, null_space_to_dict
 
         prov[NULL_SPACE_KEY] = null_space_to_dict(null_space, ns_gains)
-    best.gains.to_file(out_path, **json.loads(json.dumps(prov, default=str)))
-    report["out"] = str(out_path)
-    if best.status not in ("ok", "certified"):
-        print(f"casmm tune: {best.status}", file=sys.stderr)
+    feasible = best.status in FEASIBLE
+    written = feasible or args.write_infeasible
+    if written:
+        best.gains.to_file(out_path, **prov)
+    report.update(out=str(out_path) if written else None, feasible=feasible, status=best.status)
+    if not feasible:   # one line, ahead of the answer on stdout; exit status 4
+        keep = "written anyway (--write-infeasible)" if written else "not written (add --write-infeasible to keep it)"
+        print(f"casmm tune: {best.status.splitlines()[0] if best.status else 'infeasible'}; {out_path} {keep}",
+              file=sys.stderr)
     if args.json:
-        print(json.dumps(report, indent=1, default=str))
+        print_json(report, "casmm-tune-1", indent=1)
     else:
         term = "" if null_space == "off" else f" with the null-space term {null_space} (fixed)"
-        print(f"wrote {out_path}: {best.gains.to_dict()}{term} (status: {best.status}, objective {best.objective:.4g})")
-    return 0
+        head = f"wrote {out_path}" if written else "no gains file written"
+        print(f"{head}: {best.gains.to_dict()}{term} (status: {best.status}, objective {best.objective:.4g})")
+    return EXIT_OK if feasible else EXIT_NEGATIVE
 
 
 def add_parser(sub) -> None:
@@ -89,28 +148,36 @@ def add_parser(sub) -> None:
                        description="Synthesise the robust law's gains and write a gains file. With --null-space the "
                                    "term is present in every simulation with its gains fixed; the searches move the "
                                    "law's gains, and the file's \"null_space\" section records the term.")
-    p.add_argument("--objective", default="tracking", help="bound (minimise a certificate's eps3) or tracking "
-                                                           "(weighted RMSE/TV/TEC with exact gradients)")
-    p.add_argument("--certificate", default=None, help="analytic, sdp or linear-exact (bound: the certificate "
-                                                       "minimised; tracking: required of the result)")
-    p.add_argument("--max-peak-torque", type=float, default=None, help="torque budget on the simulated peak |tau| (N m)")
-    p.add_argument("--out", required=True, help="gains JSON file to write")
-    p.add_argument("--start", default="paper", help="starting gains for tracking: 'paper' or a gains file")
-    p.add_argument("--weights", default=None, help="JSON weights of rmse_x, rmse_y, rmse_z, rmse_f, tv, tec")
-    p.add_argument("--method", default="slsqp", choices=["slsqp", "ipopt"])
-    p.add_argument("--time-limit", type=float, default=300.0, help="seconds (gradient run; the baseline gets the same)")
-    p.add_argument("--max-iter", type=int, default=20)
-    p.add_argument("--span", type=float, default=100.0,
-                   help="tracking: search gains within [start / span, start * span] (0: the global bounds)")
-    p.add_argument("--no-baseline", action="store_true", help="skip the derivative-free baseline")
+    p.add_argument("--objective", default="tracking", choices=list(OBJECTIVE_CHOICES),
+                   help="bound (minimise a certificate's eps3) or tracking (weighted RMSE/TV/TEC with exact gradients)")
+    p.add_argument("--certificate", default=None, choices=list(CERTIFICATE_CHOICES),
+                   help="bound: the certificate minimised (default analytic); tracking: required of the result")
+    p.add_argument("--max-peak-torque", type=real(0, unit="N m"), default=None,
+                   help="torque budget on the simulated peak |tau| (N m)")
+    p.add_argument("--out", required=True, type=path_arg("a gains JSON file name"),
+                   help="gains JSON file to write, only when the result is feasible (status ok/certified)")
+    p.add_argument("--write-infeasible", action="store_true",
+                   help="write --out also when the result is infeasible (the exit status is 4 all the same)")
+    p.add_argument("--start", default="paper", type=gains_spec,
+                   help="starting gains for tracking, and the null-space section's default: 'paper' or a gains file")
+    p.add_argument("--weights", default=None, help="tracking: JSON weights (>= 0) of rmse_x, rmse_y, rmse_z, "
+                                                   "rmse_f, tv, tec (default 1 each)")
+    p.add_argument("--method", default=None, choices=["slsqp", "ipopt"], help="tracking: the optimiser (default slsqp)")
+    p.add_argument("--time-limit", type=real(0, MAX_TIME_LIMIT_S, unit="seconds"), default=300.0,
+                   help="seconds (gradient run; the baseline gets the same; at most a day)")
+    p.add_argument("--max-iter", type=whole(1, 10_000), default=None, help="tracking: optimiser iterations (default 20)")
+    p.add_argument("--span", type=real(0, low_open=False), default=None,
+                   help="tracking: search gains within [start / span, start * span], span > 1 (0: the global "
+                        "bounds; default 100)")
+    p.add_argument("--no-baseline", action="store_true", help="tracking: skip the derivative-free baseline")
     p.add_argument("--plant", default="task", choices=list(PLANTS),
                    help="plant every simulation of the search runs on: task = the paper's reduced plant (14), "
                         "joint = the joint-space model (6), where the null space is free")
-    p.add_argument("--substeps", type=int, default=1, metavar="N",
+    p.add_argument("--substeps", type=whole(1, 100), default=1, metavar="N",
                    help="RK4 sub-steps per 1 ms step of every simulation (default 1; the joint plant's condition 2 "
                         "needs 2 with the paper's gains)")
     add_null_space_option(p, file_option="--start")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the random searches (default 0)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (schema casmm-tune-1)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_run)

@@ -3,10 +3,25 @@ of the theory against simulation (:func:`casmm.theory.verify`)."""
 
 from __future__ import annotations
 
-import json
+import sys
 
-from casmm.commands._common import add_gains_option, gains_from_option, progress_printer
+from casmm.commands._common import (
+    EXIT_NEGATIVE,
+    EXIT_OK,
+    add_gains_option,
+    gains_from_option,
+    print_json,
+    progress_printer,
+    whole,
+)
 from casmm.errors import CliError
+
+#: Most sampled states the bound constants may ask for: the sampling costs ~0.3 ms a state
+#: (measured: `casmm verify --samples 30000 --no-optimize --certificates analytic` 12.3 s, 3000: 4.3 s),
+#: so the limit is ~1 min of sampling; it is the only input whose cost grows without bound.
+MAX_SAMPLES = 200_000
+#: Seconds per sampled state of that measurement (for the estimate in the refusal).
+SAMPLE_WALL_S = 3.0e-4
 
 
 def parse_certificates(text: str) -> list[str]:
@@ -50,11 +65,21 @@ def _summary(out: dict) -> str:
     return "\n".join(lines)
 
 
+def check_samples(n: int) -> None:
+    """Refuse ``--samples`` outside ``[100, MAX_SAMPLES]`` with the time estimate, before any work."""
+    if n < 100:
+        raise CliError(f"--samples: expected at least 100, got {n}")
+    if n > MAX_SAMPLES:
+        raise CliError(f"--samples {n}: would take ~{n * SAMPLE_WALL_S / 3600:.3g} h of sampling (~0.3 ms a state); "
+                       f"at most {MAX_SAMPLES}, lower --samples")
+
+
 def _run(args) -> int:
-    gains, prov = gains_from_option(args.gains, "robust")  # a file for another controller: one-line error
+    if args.curves and not args.json:
+        raise CliError("--curves: does not apply without --json (the curves are part of the JSON report)")
+    check_samples(args.samples)
     certs = parse_certificates(args.certificates)
-    if args.samples < 100:
-        raise CliError(f"--samples: expected at least 100, got {args.samples}")
+    gains, prov = gains_from_option(args.gains, "robust")  # a file for another controller: one-line error
     from casmm.loop import SimOptions
     from casmm.scenario import Scenario
     from casmm.theory import verify
@@ -64,12 +89,19 @@ def _run(args) -> int:
     out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
                  seed=args.seed, options=SimOptions(substeps=args.substeps), progress=progress)
     out["gains_provenance"] = prov
+    valid = [name for name, c in out["certificates"].items() if c.get("valid")]
+    out["valid_certificates"] = valid
     if args.json:
-        out.pop("curves", None) if not args.curves else None
-        print(json.dumps(out, indent=1))
+        if not args.curves:
+            out.pop("curves", None)
+        print_json(out, "casmm-verify-1", indent=1)
     else:
         print(_summary(out))
-    return 0
+    if args.require_valid and not valid:
+        print(f"casmm verify: no certificate of {', '.join(certs)} is valid for these gains (--require-valid)",
+              file=sys.stderr)
+        return EXIT_NEGATIVE
+    return EXIT_OK
 
 
 def add_parser(sub) -> None:
@@ -81,11 +113,14 @@ def add_parser(sub) -> None:
     p.add_argument("--scenario", default="paper-1", choices=["paper-1", "paper-2", "nominal"])
     p.add_argument("--certificates", default="analytic,sdp,linear-exact",
                    help="comma-separated subset of analytic, sdp, linear-exact")
-    p.add_argument("--samples", type=int, default=3000, help="sampled states for the bound constants")
+    p.add_argument("--samples", type=whole(100, None, "an integer"), default=3000,
+                   help=f"sampled states for the bound constants (default 3000, at most {MAX_SAMPLES})")
     p.add_argument("--no-optimize", action="store_true", help="skip the IPOPT refinement of the suprema")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per 1 ms step of the simulation")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the sampled states (default 0)")
+    p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step of the simulation")
+    p.add_argument("--require-valid", action="store_true",
+                   help="exit with status 4 when no certificate asked for is valid (for CI gates)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (schema casmm-verify-1)")
     p.add_argument("--curves", action="store_true", help="with --json: include the bound curves")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_run)

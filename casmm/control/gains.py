@@ -14,11 +14,20 @@ law), and its part of a gains file: a ``"null_space"`` object next to ``"gains"`
 
 read by :func:`read_null_space` and written by :func:`null_space_to_dict`; :func:`read_gains_file`
 leaves it out of the base law's gains (and keeps it in the provenance).
+
+A file written by casmm carries ``"schema": "casmm-gains-1"`` (:data:`GAINS_SCHEMA`) and
+``"casmm_version"``; the reader accepts files with them and older files without them, and refuses a
+newer schema. Non-finite numbers in a file or in any JSON casmm prints are the strings ``"NaN"``,
+``"Infinity"`` and ``"-Infinity"`` (:func:`encode_nonfinite`, read back by :func:`decode_nonfinite`;
+docs/cli.md, "JSON"): strict JSON has no NaN token, and null would lose which of the three it was.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,9 +38,83 @@ from casmm.errors import ConfigError
 from casmm.modes import NULL_SPACE_MODES, check_mode
 from casmm.params import InitialState
 
-__all__ = ["Gains", "ModelBasedGains", "NullSpaceGains", "GAIN_LAYOUT", "GAIN_TYPES", "NULL_SPACE_LAYOUT",
-           "NULL_SPACE_KEY", "gain_vector", "split_gains", "load_gains", "read_gains_file", "read_null_space",
-           "null_space_to_dict"]
+__all__ = [
+    "GAINS_SCHEMA",
+    "GAIN_LAYOUT",
+    "GAIN_TYPES",
+    "NULL_SPACE_KEY",
+    "NULL_SPACE_LAYOUT",
+    "STAMP_KEYS",
+    "Gains",
+    "ModelBasedGains",
+    "NullSpaceGains",
+    "casmm_version",
+    "decode_nonfinite",
+    "encode_nonfinite",
+    "gain_vector",
+    "load_gains",
+    "null_space_to_dict",
+    "read_gains_file",
+    "read_null_space",
+    "split_gains",
+]
+
+#: Schema of the gains files casmm writes (name-version; the version grows when the layout changes).
+GAINS_SCHEMA = "casmm-gains-1"
+#: Keys every JSON document casmm writes carries next to its content.
+STAMP_KEYS = ("schema", "casmm_version")
+#: The strings that stand for the non-finite floats in casmm's JSON (what Python's ``float`` reads).
+NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+#: Longest file-name component (bytes) of Linux/macOS file systems.
+_MAX_COMPONENT = 255
+
+
+def casmm_version() -> str:
+    """The installed casmm version, :data:`casmm.__version__` (the one place it is written).
+
+    Read from the already imported package (this module's parent package is always imported first)
+    rather than by importing the package face, which sits above this layer (docs/architecture.md).
+    """
+    return str(getattr(sys.modules.get("casmm"), "__version__", "unknown"))
+
+
+def encode_nonfinite(obj):
+    """``obj`` as plain JSON types, NaN/inf as ``"NaN"``/``"Infinity"``/``"-Infinity"``.
+
+    Dicts (keys made strings), lists, tuples and numpy arrays are walked; numpy scalars become
+    Python numbers; anything else JSON cannot hold becomes ``str(obj)``.
+    """
+    if isinstance(obj, dict):
+        return {str(k): encode_nonfinite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [encode_nonfinite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [encode_nonfinite(v) for v in obj.tolist()] if obj.ndim else encode_nonfinite(obj.item())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        if math.isnan(v):
+            return "NaN"
+        if math.isinf(v):
+            return "Infinity" if v > 0 else "-Infinity"
+        return v
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
+
+
+def decode_nonfinite(obj):
+    """The inverse of :func:`encode_nonfinite` on JSON data: the three strings back to floats."""
+    if isinstance(obj, dict):
+        return {k: decode_nonfinite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [decode_nonfinite(v) for v in obj]
+    if isinstance(obj, str) and obj in NONFINITE:
+        return NONFINITE[obj]
+    return obj
 
 
 @dataclass(frozen=True)
@@ -57,7 +140,7 @@ class Gains:
             object.__setattr__(self, name, as_positive_diagonal(f"Gains.{name}", getattr(self, name), size))
 
     @classmethod
-    def paper(cls) -> "Gains":
+    def paper(cls) -> Gains:
         """Table 5 gains."""
         return cls()
 
@@ -65,18 +148,22 @@ class Gains:
         return {name: list(getattr(self, name)) for name, _ in GAIN_LAYOUT["robust"]}
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "gains") -> "Gains":
+    def from_dict(cls, data: dict, source: str = "gains") -> Gains:
         """Build from a mapping with exactly the keys of :meth:`to_dict`."""
         return cls(**_checked_keys(data, "robust", source))
 
     @classmethod
-    def from_file(cls, path) -> "Gains":
+    def from_file(cls, path) -> Gains:
         """Read a JSON gains file (as written by :meth:`to_file`); see :func:`load_gains`."""
         return read_gains_file(path, "robust")[0]
 
     def to_file(self, path, **provenance) -> None:
-        """Write ``{"gains": ..., **provenance}`` as JSON."""
-        Path(path).write_text(json.dumps({"gains": self.to_dict(), **provenance}, indent=2))
+        """Write ``{"schema": "casmm-gains-1", "casmm_version": ..., "gains": ..., **provenance}`` as JSON.
+
+        Atomically (a temporary file renamed into place), so a kill leaves the old file or the new
+        one; non-finite provenance numbers are encoded by :func:`encode_nonfinite`.
+        """
+        _write_gains_json(path, {"gains": self.to_dict(), **provenance})
 
 
 @dataclass(frozen=True)
@@ -98,15 +185,27 @@ class ModelBasedGains:
             object.__setattr__(self, name, as_positive_diagonal(f"ModelBasedGains.{name}", getattr(self, name), size))
 
     @classmethod
-    def default(cls) -> "ModelBasedGains":
+    def default(cls) -> ModelBasedGains:
         return cls()
 
     def to_dict(self) -> dict:
         return {name: list(getattr(self, name)) for name, _ in GAIN_LAYOUT["model-based"]}
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "gains") -> "ModelBasedGains":
+    def from_dict(cls, data: dict, source: str = "gains") -> ModelBasedGains:
         return cls(**_checked_keys(data, "model-based", source))
+
+    def to_file(self, path, **provenance) -> None:
+        """Write the gains file of the model-based law (``"controller": "model-based"``); see :meth:`Gains.to_file`."""
+        _write_gains_json(path, {"controller": "model-based", "gains": self.to_dict(), **provenance})
+
+
+def _write_gains_json(path, doc: dict) -> None:
+    from casmm.store import atomic_write_text
+
+    stamped = {"schema": GAINS_SCHEMA, "casmm_version": casmm_version(),
+               **{k: v for k, v in doc.items() if k not in STAMP_KEYS}}
+    atomic_write_text(Path(path), json.dumps(encode_nonfinite(stamped), indent=2, allow_nan=False) + "\n")
 
 
 #: Entries the null-space term appends to the runtime gain vector ``g`` (after the base law's): (name, size).
@@ -146,7 +245,7 @@ class NullSpaceGains:
         return {name: [getattr(self, name)] for name, _ in NULL_SPACE_LAYOUT}
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "null_space") -> "NullSpaceGains":
+    def from_dict(cls, data: dict, source: str = "null_space") -> NullSpaceGains:
         """Build from a mapping with a subset of the keys of :data:`NULL_SPACE_LAYOUT` (the rest default).
 
         Values are numbers or one-element lists (as :meth:`to_dict` writes them).
@@ -220,9 +319,12 @@ def read_gains_file(path, controller: str = "robust"):
     if "controller" in data and data["controller"] != controller:
         raise ConfigError(f"gains file {p}: written for controller {data['controller']!r}, not {controller!r}")
     nested = isinstance(data.get("gains"), dict)
+    if "gains" in data and not nested:
+        raise ConfigError(f"gains file {p}: \"gains\" must be a JSON object with keys "
+                          f"{', '.join(n for n, _ in GAIN_LAYOUT[controller])}")
     raw = data["gains"] if nested else data
-    raw = {k: v for k, v in raw.items() if k not in ("controller", NULL_SPACE_KEY)}
-    provenance = {k: v for k, v in data.items() if k != "gains"} if nested else {}
+    raw = decode_nonfinite({k: v for k, v in raw.items() if k not in ("controller", NULL_SPACE_KEY, *STAMP_KEYS)})
+    provenance = decode_nonfinite({k: v for k, v in data.items() if k != "gains"}) if nested else {}
     try:
         return cls.from_dict(raw, source=f"gains file {p}"), provenance
     except ConfigError as exc:
@@ -230,9 +332,43 @@ def read_gains_file(path, controller: str = "robust"):
         raise ConfigError(msg if msg.startswith(f"gains file {p}") else f"gains file {p}: {msg}") from None
 
 
+def _check_path(path) -> Path:
+    """``Path(path)``, refusing an empty name (it would read as the current folder), a NUL byte and a
+    component longer than the file system allows, each with one line."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"gains file: expected a file name, got {type(path).__name__}")
+    text = os.fspath(path)
+    if not str(text).strip():
+        raise ConfigError("gains file: empty name; expected a JSON file (or 'paper' for the Table 5 gains)")
+    if "\0" in str(text):
+        raise ConfigError("gains file: the name holds a NUL byte")
+    p = Path(text)
+    try:
+        longest = max((len(os.fsencode(c)) for c in p.parts), default=0)
+    except UnicodeEncodeError:
+        raise ConfigError("gains file: the name cannot be encoded for the file system") from None
+    if longest > _MAX_COMPONENT:
+        raise ConfigError(f"gains file {str(p)[:60]}...: a path component is {longest} bytes long, the file "
+                          f"system allows {_MAX_COMPONENT}")
+    return p
+
+
+def _check_schema(p: Path, data: dict) -> None:
+    """Accept no schema (files older than the stamp) or ``casmm-gains-N`` with N <= 1."""
+    if "schema" not in data:
+        return
+    schema = data["schema"]
+    name, _, version = schema.rpartition("-") if isinstance(schema, str) else ("", "", "")
+    if name != GAINS_SCHEMA.rpartition("-")[0] or not version.isdigit():
+        raise ConfigError(f"gains file {p}: schema {schema!r} is not a casmm gains file; expected {GAINS_SCHEMA!r}")
+    if int(version) > int(GAINS_SCHEMA.rpartition("-")[2]):
+        raise ConfigError(f"gains file {p}: schema {schema!r} is newer than this casmm ({casmm_version()}) "
+                          f"reads ({GAINS_SCHEMA!r}); upgrade casmm")
+
+
 def _read_json(path):
     """``(Path, JSON object)`` of a gains file; ConfigError naming the file otherwise."""
-    p = Path(path)
+    p = _check_path(path)
     try:
         data = json.loads(p.read_text())
     except FileNotFoundError:
@@ -243,10 +379,13 @@ def _read_json(path):
         raise ConfigError(f"gains file {p}: not valid JSON ({exc})") from None
     except RecursionError:
         raise ConfigError(f"gains file {p}: not valid JSON (nested too deeply)") from None
+    except PermissionError:
+        raise ConfigError(f"gains file {p}: permission denied") from None
     except OSError as exc:
-        raise ConfigError(f"gains file {p}: cannot be read ({exc.__class__.__name__})") from None
+        raise ConfigError(f"gains file {p}: cannot be read ({exc.strerror or exc.__class__.__name__})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"gains file {p}: expected a JSON object")
+    _check_schema(p, data)
     return p, data
 
 
@@ -276,7 +415,7 @@ def read_null_space(path):
     if "mode" not in ns:
         raise ConfigError(f"{src}.mode: missing; expected one of {', '.join(map(repr, NULL_SPACE_MODES))}")
     mode = check_mode(f"{src}.mode", ns["mode"], NULL_SPACE_MODES)
-    gains = NullSpaceGains.from_dict({k: v for k, v in ns.items() if k != "mode"}, source=src)
+    gains = NullSpaceGains.from_dict(decode_nonfinite({k: v for k, v in ns.items() if k != "mode"}), source=src)
     return (mode, gains) if mode != "off" else ("off", None)
 
 

@@ -4,9 +4,14 @@ import json
 
 import pytest
 
-from casmm.commands._common import (gains_from_option, out_dir, print_metrics, progress_printer,
-                                    scenario_for_condition)
-from casmm.control.gains import Gains, ModelBasedGains
+from casmm.commands._common import (
+    gains_from_option,
+    out_dir,
+    print_metrics,
+    progress_printer,
+    scenario_for_condition,
+)
+from casmm.control.gains import Gains, ModelBasedGains, casmm_version
 from casmm.errors import CliError
 
 
@@ -16,7 +21,8 @@ def test_gains_from_option_paper_none_and_files(tmp_path):
     f = tmp_path / "g.json"
     Gains(k=10).to_file(f, tool="casmm tune", seed=3)
     gains, prov = gains_from_option(str(f))
-    assert gains.k == (10.0, 10.0, 10.0) and prov == {"source": str(f), "tool": "casmm tune", "seed": 3}
+    assert gains.k == (10.0, 10.0, 10.0) and prov == {"source": str(f), "tool": "casmm tune", "seed": 3,
+                                                      "schema": "casmm-gains-1", "casmm_version": casmm_version()}
     bare = tmp_path / "bare.json"
     bare.write_text(json.dumps({"K_p": 1, "K_v": 2, "K_f": 1}))
     assert gains_from_option(str(bare), "model-based") == (ModelBasedGains(K_p=1, K_v=2, K_f=1), {"source": str(bare)})
@@ -53,7 +59,8 @@ def test_print_metrics_table_and_json(capsys):
     print_metrics(m, ("rmse_x", "tec"), as_json=False)
     assert capsys.readouterr().out == "rmse_x             0.0197459\ntec                73.1265\n"
     print_metrics(m, ("rmse_x", "tec"), as_json=True)
-    assert json.loads(capsys.readouterr().out) == {"rmse_x": 0.0197459, "tec": 73.1265}
+    assert json.loads(capsys.readouterr().out) == {"schema": "casmm-metrics-1", "casmm_version": casmm_version(),
+                                                   "rmse_x": 0.0197459, "tec": 73.1265}
 
 
 def test_scenario_for_condition():

@@ -6,17 +6,23 @@ import numpy as np
 import pytest
 
 from casmm.cli import main
-from casmm.control.gains import Gains, NullSpaceGains, null_space_to_dict, read_null_space
+from casmm.control.gains import (
+    Gains,
+    NullSpaceGains,
+    null_space_to_dict,
+    read_null_space,
+)
 from casmm.scenario import Scenario
 
-#: The bound-driven search with a 250 N m budget stops at once: tau(0) alone exceeds it (casmm tune's own test).
+#: The bound-driven search with a 250 N m budget stops at once: tau(0) alone exceeds it (casmm tune's own test);
+#: the answer is infeasible (exit status 4), so the file is written only with --write-infeasible.
 BOUND_ARGS = ["tune", "--objective", "bound", "--certificate", "analytic", "--time-limit", "0.1", "--quiet",
-              "--max-peak-torque", "250"]
+              "--max-peak-torque", "250", "--write-infeasible"]
 
 
 def _tune(tmp_path, capsys, *argv):
     out = tmp_path / "tuned.json"
-    assert main([*BOUND_ARGS, "--out", str(out), *argv]) == 0
+    assert main([*BOUND_ARGS, "--out", str(out), *argv]) == 4
     capsys.readouterr()
     return out, json.loads(out.read_text())
 
@@ -32,7 +38,7 @@ def test_tune_writes_the_null_space_section_simulate_reads_back(tmp_path, capsys
 
 def test_tune_without_the_option_writes_the_file_it_always_wrote(tmp_path, capsys):
     _, data = _tune(tmp_path, capsys)
-    assert set(data) == {"gains", "objective", "status", "method", "scenarios", "certificate", "max_peak_torque",
+    assert set(data) == {"schema", "casmm_version", "gains", "objective", "status", "method", "scenarios", "certificate", "max_peak_torque",
                          "seed", "objective_value", "start", "tool"}
 
 

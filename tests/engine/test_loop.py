@@ -354,6 +354,7 @@ def test_surface_other_than_a_plane_is_rejected():
 def test_engine_cli_json_has_the_simulate_keys_plus_slip_and_penetration(capsys):
     assert main(["engine", "--mode", "torque", "--duration", "0.3", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
+    assert (data.pop("schema"), data.pop("casmm_version")[:1].isdigit()) == ("casmm-engine-1", True)
     assert list(data) == list(METRIC_KEYS) + ["max_slip", "max_penetration"] + list(SELF_MOTION_KEYS)
     assert all(np.isfinite(v) for v in data.values())
 
@@ -432,9 +433,7 @@ def test_null_space_term_in_the_engine_over_the_whole_run(mode, task_plant_run):
 
 
 def test_engine_cli_help(capsys):
-    with pytest.raises(SystemExit) as info:
-        main(["engine", "--help"])
-    assert info.value.code == 0
+    assert main(["engine", "--help"]) == 0      # main returns the status (docs/cli.md)
     out = capsys.readouterr().out
     assert "--mode {torque,cascade}" in out and "--gains FILE" in out and "--json" in out
 
@@ -449,17 +448,13 @@ def test_engine_cli_help(capsys):
     (["engine", "--k-psi", "1"], "--k-psi: the null-space term is off"),
 ])
 def test_engine_cli_bad_input_is_one_line_error(argv, match, capsys):
-    if "invalid choice" in match:
-        with pytest.raises(SystemExit):
-            main(argv)
-    else:
-        assert main(argv) == 2
+    assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and match in err
 
 
 def test_engine_cli_failure_is_one_line_error(capsys):
-    assert main(["engine", "--force-measurement", "delayed", "--duration", "3.8"]) == 2
+    assert main(["engine", "--force-measurement", "delayed", "--duration", "3.8"]) == 3   # numerical failure
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "engine run failed at t =" in err and "docs/engine.md" in err
 

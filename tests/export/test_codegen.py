@@ -271,8 +271,7 @@ def _assert_one_line(capsys, match):
 
 
 def test_unknown_controller_is_one_line_error(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main(["export", "--out", str(tmp_path / "x"), "--controller", "pid"])
+    assert main(["export", "--out", str(tmp_path / "x"), "--controller", "pid"]) == 2
     _assert_one_line(capsys, "invalid choice: 'pid'")
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(ExportError, match="controller: expected one of"):
@@ -295,8 +294,7 @@ def test_gains_file_with_wrong_shape_is_one_line_error(tmp_path, capsys):
 
 
 def test_bad_steps_is_one_line_error(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main(["export", "--out", str(tmp_path / "x"), "--steps", "0"])
+    assert main(["export", "--out", str(tmp_path / "x"), "--steps", "0"]) == 2
     _assert_one_line(capsys, "--steps")
 
 

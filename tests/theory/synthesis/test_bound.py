@@ -62,7 +62,7 @@ def test_cli_tune_writes_a_gains_file_verify_accepts(tmp_path, capsys):
     plainly, and the file written is a gains file that verify accepts."""
     out = tmp_path / "sub" / "tuned.json"
     assert main(["tune", "--objective", "bound", "--certificate", "analytic", "--time-limit", "0.1",
-                 "--out", str(out), "--json", "--quiet", "--max-peak-torque", "250"]) == 0
+                 "--out", str(out), "--json", "--quiet", "--max-peak-torque", "250", "--write-infeasible"]) == 4
     cap = capsys.readouterr()
     rep = json.loads(cap.out)
     assert rep["result"]["status"].startswith("infeasible") and "infeasible" in cap.err
@@ -80,7 +80,7 @@ def test_cli_tune_errors(tmp_path, capsys):
     assert main(["tune", "--objective", "speed", "--out", str(tmp_path / "g.json")]) == 2
     assert "--objective" in capsys.readouterr().err
     assert main(["tune", "--certificate", "lmi", "--out", str(tmp_path / "g.json")]) == 2
-    assert "unknown certificate" in capsys.readouterr().err
+    assert "invalid choice: 'lmi'" in capsys.readouterr().err
     assert main(["tune", "--out", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
     assert main(["tune", "--out", "/proc/casmm/g.json"]) == 2
