@@ -97,6 +97,7 @@ from pathlib import Path
 
 import casadi as ca
 from casmm.errors import CompileError
+from casmm.store import cache_dir
 
 __all__ = ["compile_function", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
@@ -138,11 +139,12 @@ class DamagedCacheWarning(RuntimeWarning):
 
 
 def default_cache_dir() -> Path:
-    """Folder for compiled libraries: ``$CASMM_CACHE_DIR`` if set, else ``~/.cache/casmm``."""
-    env = os.environ.get("CASMM_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    return Path.home() / ".cache" / "casmm"
+    """Folder for compiled libraries: ``casmm.store.cache_dir("compiled")``.
+
+    That is ``$CASMM_CACHE_DIR/compiled`` if the variable is set, else ``compiled`` in the per-user
+    cache folder (``platformdirs.user_cache_dir("casmm")``); the one place every casmm cache lives.
+    """
+    return cache_dir("compiled")
 
 
 def _compiler_specs(compiler: str | None) -> tuple[list[str], str]:

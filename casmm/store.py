@@ -12,7 +12,9 @@ Three things every long job needs, written once:
   source (a ``stamp`` that differs) are discarded instead of mixed with new ones, and one
   writer at a time holds the file (a second one is refused with an error naming the file).
 
-Plus :func:`atomic_write_text` / :func:`atomic_write_bytes` for the reports themselves.
+Plus :func:`atomic_write_text` / :func:`atomic_write_bytes` for the reports themselves,
+:func:`cache_dir` (the one per-user cache folder of every cache: compiled libraries, runs, study
+rows; never inside the package) and :class:`Progress` (n/N, elapsed and ETA of a long job).
 
 Faults (kill at any instant, a second writer, a damaged file) and what each leaves behind are
 listed in the :class:`RowStore` docstring; ``tests/test_store.py`` and
@@ -25,7 +27,9 @@ import errno
 import fcntl
 import hashlib
 import json
+import math
 import os
+import re
 import tempfile
 import time
 import weakref
@@ -36,13 +40,105 @@ import numpy as np
 
 from casmm.errors import ConfigError
 
-__all__ = ["STALE_TMP_S", "ArrayCache", "RowStore", "atomic_write_bytes", "atomic_write_text", "digest",
-           "source_digest"]
+__all__ = ["CACHE_ENV", "STALE_TMP_S", "ArrayCache", "Progress", "RowStore", "atomic_write_bytes", "atomic_write_text",
+           "cache_dir", "cache_root", "digest", "source_digest"]
+
+#: Environment variable that moves every casmm cache (its value is the root folder).
+CACHE_ENV = "CASMM_CACHE_DIR"
 
 #: A temporary file of an atomic write (``.NAME.*.tmp``, ``.KEY.*.npz``) older than this (s) is the
 #: leftover of a killed writer and is removed by the next write to the same place: no write of
 #: casmm takes an hour.
 STALE_TMP_S = 3600.0
+
+
+def cache_root() -> Path:
+    """Root of every casmm cache: ``$CASMM_CACHE_DIR`` if set, else the per-user cache folder.
+
+    The per-user folder is ``platformdirs.user_cache_dir("casmm")`` (``~/.cache/casmm`` on Linux,
+    ``~/Library/Caches/casmm`` on macOS, ``%LOCALAPPDATA%\\casmm\\Cache`` on Windows), so an installed
+    (non-editable) casmm never writes into its own package folder.
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    from platformdirs import user_cache_dir
+
+    return Path(user_cache_dir("casmm", appauthor=False))
+
+
+def cache_dir(kind: str) -> Path:
+    """The cache folder of one ``kind`` of cached data: ``cache_root() / kind`` (not created here).
+
+    Kinds in use: ``compiled`` (:mod:`casmm.compiled` libraries), ``reproduce`` (``casmm reproduce``
+    runs), ``bench`` (``casmm bench`` libraries), ``engine-validation`` and ``embedded-study`` (the
+    studies' runs). What a cache holds is keyed by content hashes, so moving or deleting the folder
+    only costs recomputation.
+
+    Raises
+    ------
+    ConfigError
+        ``kind`` is not a plain lower-case name (letters, digits, ``-``).
+    """
+    if not isinstance(kind, str) or not re.fullmatch(r"[a-z0-9][a-z0-9-]*", kind):
+        raise ConfigError(f"cache kind: expected a lower-case name such as 'reproduce', got {kind!r}")
+    return cache_root() / kind
+
+
+class Progress:
+    """n/N, elapsed time and ETA of a long job, one line per finished item through ``say``.
+
+    Parameters
+    ----------
+    total : int
+        Number of items the job will finish.
+    say : callable or None
+        Called with each line (the ``progress`` callback of the library functions, e.g. a printer
+        on stderr); None makes every method a no-op (``--quiet``).
+    what : str
+        Name of the items in the lines (``"runs"``, ``"rows"``, ``"iterations"``).
+    clock : callable
+        Seconds, monotonic (a parameter so the ETA arithmetic can be tested without waiting).
+
+    Notes
+    -----
+    The ETA is the mean time per finished item times the items left, so it is only as good as the
+    items are alike (cached items finish at once and make it optimistic until real work starts).
+    Lines, not a redrawn bar: the output is read in logs of ``make reproduce`` as often as on a
+    terminal, and a line per item does not need a terminal.
+    """
+
+    def __init__(self, total: int, say=None, what: str = "items", clock=time.monotonic):
+        self.total, self.say, self.what, self.clock = int(total), say, what, clock
+        self.n = 0
+        self.t0 = clock()
+
+    def line(self, label: str = "") -> str:
+        """The line for the current count (``[n/N] label (elapsed 12 s, ETA 30 s)``)."""
+        el = self.clock() - self.t0
+        left = max(self.total - self.n, 0)
+        eta = el / self.n * left if self.n else math.nan
+        eta_s = "ETA —" if not math.isfinite(eta) else ("done" if left == 0 else f"ETA {_secs(eta)}")
+        head = f"[{self.n}/{self.total} {self.what}]"
+        return f"{head} {label} (elapsed {_secs(el)}, {eta_s})" if label else f"{head} (elapsed {_secs(el)}, {eta_s})"
+
+    def step(self, label: str = "", n: int = 1) -> None:
+        """Count ``n`` more finished items and report the line."""
+        self.n += n
+        if self.say is not None:
+            self.say(self.line(label))
+
+    def note(self, msg: str) -> None:
+        """Report a line that is not a count (a stage starting), if not quiet."""
+        if self.say is not None:
+            self.say(msg)
+
+
+def _secs(s: float) -> str:
+    if s < 60:
+        return f"{s:.1f} s"
+    m, sec = divmod(int(round(s)), 60)
+    return f"{m} min {sec:02d} s" if m < 60 else f"{m // 60} h {m % 60:02d} min"
 
 
 def _feed(h, part) -> None:

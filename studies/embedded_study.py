@@ -1,10 +1,10 @@
 """What survives on a chip: sample rate, force-sensor delay and filter, compliant walls, and the C export's speed.
 
-    python studies/embedded_study.py --out results [--gains FILE ...] [--no-bench] [--fresh]
+    python studies/embedded_study.py --out results [--gains FILE ...] [--no-bench] [--fresh] [--quiet]
 
 Writes results/embedded_study.md, results/embedded_study.png and
 results/benchmarks_export.md (the "## C export" section of the benchmarks).
-Every simulation is a row in build/embedded_study/rows.jsonl (git-ignored; ``--rows``;
+Every simulation is a row in rows.jsonl of ``casmm.store.cache_dir("embedded-study")`` (``--rows``;
 :class:`casmm.store.RowStore`), appended as it finishes and keyed by a digest of the closed-loop
 expression and its inputs, so an interrupted run resumes and a code change re-runs exactly what
 it affects (``--fresh`` ignores the file).
@@ -29,6 +29,7 @@ import platform
 import re
 import shutil
 import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -41,7 +42,7 @@ from casmm.control.gains import Gains, load_gains
 from casmm.export import C_OPT_FLAGS, C_WARN_FLAGS, export, function_sha256
 from casmm.loop import ClosedLoop, SampledLoop
 from casmm.scenario import Scenario
-from casmm.store import RowStore, atomic_write_bytes, atomic_write_text, digest
+from casmm.store import Progress, RowStore, atomic_write_bytes, atomic_write_text, cache_dir, digest
 from casmm.theory.sampled_data import (CHATTER_TOL, filter_beta, fit_growth, force_kick_response, force_loop_summary,
                                        k_lambda_max, local_instability, path_inertias, rigid_pole, tau_noise_gain,
                                        velocity_loop_rate_limit, wall_damping)
@@ -70,6 +71,14 @@ WALL_K_LAMBDA = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 12250.0)
 TV_OSC = 5.0
 #: Bump when the summary stored per row changes (old rows are then recomputed).
 ROW_VERSION = 4
+#: ``--quiet`` sets this: no progress lines (errors are still reported).
+_QUIET = False
+
+
+def _say(msg: str) -> None:
+    """A progress line on stderr (``embedded_study: ...``), unless ``--quiet``."""
+    if not _QUIET:
+        print(f"embedded_study: {msg}", file=sys.stderr, flush=True)
 
 #: The configuration recommended for shipping (see the report): normal-axis gain k_3 lowered so the
 #: wall resonance band and the free-motion rate limit clear 1 kHz, and a 20 ms first-order force
@@ -130,7 +139,7 @@ def run_row(rows, section, gains: Gains, scenario, *, dt=1e-3, substeps=1, delay
         row["series"] = {"t": res.t[idx].tolist(), "lambda_h": res.lambda_h[idx].tolist(),
                          "lambda_d": res.lambda_d[idx].tolist()}
     rows.add(row)
-    print(f"  {section:8s} {label:38s} {'stable' if row['stable'] else 'UNSTABLE':8s} "
+    _say(f"  {section:8s} {label:38s} {'stable' if row['stable'] else 'UNSTABLE':8s} "
           f"({row['wall_s']:.2f} s)", flush=True)
     return row
 
@@ -236,9 +245,14 @@ def main(argv=None) -> int:
                     help="extra robust gain set(s) to evaluate next to the paper's (e.g. from `casmm tune`)")
     ap.add_argument("--no-bench", action="store_true", help="skip building/timing the C export")
     ap.add_argument("--fresh", action="store_true", help="ignore finished rows and start over")
-    ap.add_argument("--rows", default=str(ROOT / "build" / "embedded_study" / "rows.jsonl"),
-                    help="resume file of finished runs (default build/embedded_study/rows.jsonl)")
+    ap.add_argument("--rows", default=str(cache_dir("embedded-study") / "rows.jsonl"),
+                    help="resume file of finished runs (default rows.jsonl in the per-user cache folder, "
+                         "$CASMM_CACHE_DIR/embedded-study if set)")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
+    global _QUIET
+    _QUIET = args.quiet
+    stages = Progress(5 if args.no_bench else 6, _say if not args.quiet else None, "stages")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = Path(args.rows)
@@ -250,7 +264,7 @@ def main(argv=None) -> int:
     extra = [(Path(f).stem, load_gains(f, "robust")) for f in args.gains]
 
     # ---------------------------------------------------------------- masses, derived rate limit
-    print("inertias along the reference paths, velocity-loop rate limit", flush=True)
+    stages.note("inertias along the reference paths, velocity-loop rate limit")
     paths = {sc.name: path_inertias(sc) for sc in (sc1, sc2)}
     masses = paths["paper-1"]
     contact = masses["contact"]
@@ -260,7 +274,7 @@ def main(argv=None) -> int:
     limits = {name: velocity_loop_rate_limit(pth, paper.k) for name, pth in paths.items()}
 
     # ---------------------------------------------------------------- 1. control rate (ZOH)
-    print("1. control rate sweep", flush=True)
+    stages.step("done; 1. control rate sweep")
     rate_rows = []
     for sc in (sc1, sc2):
         cont = ClosedLoop(RobustController(), sc).run().metrics()
@@ -276,7 +290,7 @@ def main(argv=None) -> int:
                   for sc in (sc1, sc2) for rate in (1000, 2000)]
 
     # ---------------------------------------------------------------- 2. rigid force loop: delay, filter
-    print("2. force loop vs measurement delay (rigid wall)", flush=True)
+    stages.step("done; 2. force loop vs measurement delay (rigid wall)")
     variants = [("delay 1", 1, None), ("delay 2", 2, None), ("delay 1 + filter 5 ms", 1, 0.005),
                 ("delay 1 + filter 20 ms", 1, 0.020)]
     delay_rows = []
@@ -291,7 +305,7 @@ def main(argv=None) -> int:
             delay_rows.append((name, d, tf, K, limit, rigid_pole(K, d, beta), r, ref, growth, dev))
 
     # ---------------------------------------------------------------- 3. compliant wall map
-    print("3. compliant wall: linear map + simulations", flush=True)
+    stages.step("done; 3. compliant wall: linear map + simulations")
     ship_beta = filter_beta(1e-3, SHIP_FILTER_TAU)
     ship_base = replace(paper, k=(paper.k[0], paper.k[1], SHIP_K3))
     m_lo, m_hi = float(m_contact.min()), float(m_contact.max())
@@ -317,7 +331,7 @@ def main(argv=None) -> int:
                 wall_rows.append((k_w, d, K, r))
 
     # ---------------------------------------------------------------- 4. gains to ship
-    print("4. candidate gains on rigid and compliant walls", flush=True)
+    stages.step("done; 4. candidate gains on rigid and compliant walls")
     cands = [("paper (Table 5), exact force loop", paper, 0, None),
              ("paper (Table 5), sensor delay 1", paper, 1, None),
              ("paper, K_λ = 0.5, delay 1", replace(paper, K_lambda=(0.5,)), 1, None),
@@ -347,11 +361,12 @@ def main(argv=None) -> int:
     # ---------------------------------------------------------------- 5. benchmark
     bench_md, notes = "", []
     if not args.no_bench:
-        print("5. benchmark of the C export", flush=True)
+        stages.step("done; 5. benchmark of the C export")
         bench_md = benchmark(out, notes)
         atomic_write_text(out / "benchmarks_export.md", bench_md)
 
     # ---------------------------------------------------------------- figure and report
+    stages.step("done; writing embedded_study.md and the figure")
     write_figure(out / "embedded_study.png", rate_rows, delay_rows, lin, wall_rows, cand_rows,
                  {name: lim[0] / 2 for name, lim in limits.items()}, ship_K)
     lin_ref = {(name, k_w): k_lambda_max(m_ref, g, k_w, wall_damping(k_w, m_ref, WALL_ZETA), 1e-3, d, b)

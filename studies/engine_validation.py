@@ -10,7 +10,7 @@ difference), ``results/engine_validation.json`` (the rows), ``results/engine_fig
 Every row runs the paper's condition 1 (12 s) with one controller Function
 (:func:`casmm.control.function.controller_function`, the same law ClosedLoop integrates); the
 numbers of each run are :func:`casmm.engine.validation.validation_metrics`. Runs are cached in
-``build/engine-validation-cache`` (:class:`casmm.store.ArrayCache`) by a digest of the row's
+``casmm.store.cache_dir("engine-validation")`` (:class:`casmm.store.ArrayCache`) by a digest of the row's
 settings and of the source of the modules that produce it, so an interrupted study resumes:
 finished rows are loaded, the table is rewritten after every row. ``--fresh`` ignores the cache.
 """
@@ -18,6 +18,7 @@ finished rows are loaded, the table is rewritten after every row. ``--fresh`` ig
 from __future__ import annotations
 
 import argparse
+import sys
 import io
 import json
 import time
@@ -38,10 +39,11 @@ from casmm.engine.validation import heading_deviation, platform_velocity, torque
 from casmm.errors import EngineDiverged
 from casmm.loop import ClosedLoop, SimOptions, SimResult
 from casmm.scenario import Scenario
-from casmm.store import ArrayCache, atomic_write_bytes, atomic_write_text, digest, source_digest
+from casmm.store import (ArrayCache, Progress, atomic_write_bytes, atomic_write_text, cache_dir, digest,
+                         source_digest)
 
 ROOT = Path(__file__).resolve().parents[1]
-CACHE = ROOT / "build" / "engine-validation-cache"
+CACHE = cache_dir("engine-validation")
 CONDITION = 1
 #: the force gain a one-step-delayed force sample tolerates (docs/engine.md): pole -d K_lambda
 K_LAMBDA_SAMPLED = 0.5
@@ -595,6 +597,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results", help="output folder (default results)")
     ap.add_argument("--fresh", action="store_true", help="ignore cached runs")
     ap.add_argument("--no-bench", action="store_true", help="skip results/benchmarks_engine.md")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
     import mujoco
 
@@ -611,6 +614,8 @@ def main(argv=None) -> int:
     extra = {"mujoco": mujoco.__version__}
     cache = ArrayCache(CACHE)
     sources = source_digest(ROOT, SOURCES)
+    say = None if args.quiet else (lambda msg: print(f"engine_validation: {msg}", file=sys.stderr, flush=True))
+    prog = Progress(len(rows), say, "rows")
     for row in rows:
         gains = _gains(row.gains, tuned_path)
         key = _key(row, gains, sources)
@@ -627,9 +632,9 @@ def main(argv=None) -> int:
         if "casadi-task" in runs:  # the paper's plant: the heading the task asks for (rows come after it)
             metrics[row.key].update(heading_deviation(res, runs["casadi-task"]))
         m = metrics[row.key]
-        print(f"  {row.gains:8s} {row.key:18s} {how:6s} {time.perf_counter() - t0:6.1f} s  "
-              f"rmse_x={m['rmse_x']:.4f} rmse_f={m['rmse_f']:.4g} ran {m['completed_s']:.3f} s"
-              + (f"  [{failure}]" if failure else ""), flush=True)
+        prog.step(f"{row.gains:8s} {row.key:18s} {how:6s} {time.perf_counter() - t0:6.1f} s  "
+                  f"rmse_x={m['rmse_x']:.4f} rmse_f={m['rmse_f']:.4g} ran {m['completed_s']:.3f} s"
+                  + (f"  [{failure}]" if failure else ""))
         atomic_write_text(out / "engine_validation.json", json.dumps(
             {"condition": CONDITION, "rows": {r.key: {"label": r.label, "gains": GAIN_SETS_TEXT[r.gains],
                                                       **metrics[r.key]} for r in rows if r.key in metrics}},

@@ -1,6 +1,6 @@
 """Gain study: what Theorem 1 guarantees for the paper's gains and for synthesised ones.
 
-    python studies/gain_study.py --out results [--quick] [--fresh]
+    python studies/gain_study.py --out results [--quick] [--fresh] [--quiet]
 
 Writes ``gain_study.csv`` (one row per gain set x test condition: all Table 6 metrics, peak
 torque, condition (29), rho, every certificate's validity, eps3 and reason, the simulated
@@ -32,7 +32,7 @@ import numpy as np
 from casmm.control.gains import Gains
 from casmm.loop import SimOptions
 from casmm.scenario import Scenario
-from casmm.store import RowStore, atomic_write_bytes, atomic_write_text, digest, source_digest
+from casmm.store import Progress, RowStore, atomic_write_bytes, atomic_write_text, digest, source_digest
 from casmm.theory import (CERTIFICATES, ConfigurationRegion, RobotProblem, bound_curves_sampled, default_s_grid,
                           initial_z, k_required_29, pareto_front, reference_run, trajectory_check, tune_bound,
                           tune_tracking, verify)
@@ -57,8 +57,13 @@ STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params
 ROWS_FILE = "gain_study_rows.jsonl"
 
 
+#: ``--quiet`` sets this: no progress lines on stderr (errors are still reported).
+QUIET = False
+
+
 def log(msg):
-    print(f"gain_study: {msg}", file=sys.stderr, flush=True)
+    if not QUIET:
+        print(f"gain_study: {msg}", file=sys.stderr, flush=True)
 
 
 def csv_cells(row: dict, fields) -> dict:
@@ -282,15 +287,17 @@ def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra
 def study_rows(store: RowStore, cases, quick: bool) -> list[dict]:
     """The CSV cells of every (case, condition), computed or taken from ``store``, in case order."""
     rows = []
+    prog = Progress(2 * len(cases), log, "rows")
     for case, gains in cases:
         for cond in (1, 2):
             key = digest("row", case, cond, gains.to_dict(), length=24)
             row = store.get(key)
             if row is not None:
-                log(f"skip {case} condition {cond} (done)")
+                prog.step(f"{case} condition {cond} (done earlier)")
             else:
                 log(f"{case}, condition {cond}")
                 row = store.add({"key": key, "cells": csv_cells(study_row(case, gains, cond, quick), FIELDS)})
+                prog.step(f"{case} condition {cond}")
             rows.append(row["cells"])
     return rows
 
@@ -338,7 +345,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results")
     ap.add_argument("--quick", action="store_true", help="fewer samples, shorter searches (smoke test)")
     ap.add_argument("--fresh", action="store_true", help=f"discard the stored rows ({ROWS_FILE}) and start over")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
+    global QUIET
+    QUIET = args.quiet
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stamp = source_digest(ROOT, STAMP_SOURCES, salt="quick" if args.quick else "full")

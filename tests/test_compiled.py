@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import casmm
 import casmm.compiled as cm
 from casmm.compiled import CompileError, compile_function, compiler_available, default_cache_dir
 
@@ -485,7 +486,11 @@ def test_argument_types_are_checked(tmp_path):
 
 
 def test_default_cache_dir(monkeypatch, tmp_path):
+    # the one cache root of casmm.store.cache_dir: $CASMM_CACHE_DIR, else the per-user folder
+    from platformdirs import user_cache_dir
+
     monkeypatch.setenv("CASMM_CACHE_DIR", str(tmp_path / "c"))
-    assert default_cache_dir() == tmp_path / "c"
+    assert default_cache_dir() == tmp_path / "c" / "compiled"
     monkeypatch.delenv("CASMM_CACHE_DIR")
-    assert default_cache_dir() == Path.home() / ".cache" / "casmm"
+    assert default_cache_dir() == Path(user_cache_dir("casmm", appauthor=False)) / "compiled"
+    assert Path(casmm.__file__).resolve().parent not in default_cache_dir().resolve().parents

@@ -24,3 +24,12 @@ def test_notebook_executes(path, tmp_path):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors
+    # a cell that draws a casmm figure must show it: casmm.report.plots leaves the backend to the
+    # notebook (%matplotlib inline), so the figure arrives as a display_data PNG
+    figure_cells = [c for c in nb.cells if c.cell_type == "code" and "fig_" in c.source]
+    for c in figure_cells:
+        images = [o for o in c.get("outputs", []) if o.get("output_type") == "display_data"
+                  and "image/png" in o.get("data", {})]
+        assert images, f"{path.name}: the figure cell {c.source.splitlines()[-1]!r} shows no image"
+    if path.name == "reproduce_paper.ipynb":
+        assert figure_cells, "reproduce_paper.ipynb: no figure cell found (the Figure 3 cell calls fig_tracking)"

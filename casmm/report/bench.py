@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casmm.store import atomic_write_text
+from casmm.store import atomic_write_text, cache_dir
 
 __all__ = ["bench_simulation", "bench_tracking_gradient", "write_benchmarks"]
 
@@ -61,7 +61,7 @@ def bench_simulation(repeats: int = 5, log=print) -> dict:
     if compiler_available():
         for flags in (("-O1",), ("-O2",)):
             t0 = time.perf_counter()
-            F = compile_function(loop.horizon, flags=flags, cache_dir=Path("build") / "bench-cache")
+            F = compile_function(loop.horizon, flags=flags, cache_dir=cache_dir("bench"))
             compile_s = time.perf_counter() - t0
             call = lambda: F(inp["x0"], inp["t"], *args)  # noqa: E731
             call()
@@ -99,7 +99,7 @@ def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
     out["fd_vm_s"] = 2 * th.size * _median_time(lambda: loop.horizon(*args), repeats)
     if compiler_available():
         t0 = time.perf_counter()
-        Jc = compile_function(J, with_derivatives=False, cache_dir=Path("build") / "bench-cache")
+        Jc = compile_function(J, with_derivatives=False, cache_dir=cache_dir("bench"))
         out["compile_s"] = time.perf_counter() - t0
         Jc(th)
         log("  tracking objective + gradient, compiled ...")

@@ -1,24 +1,55 @@
-"""Figures in the style of the paper's Figures 3-6 (matplotlib, no display needed).
+"""Figures in the style of the paper's Figures 3-6 (matplotlib; the backend is the caller's).
 
-:func:`save_figure` is the one way a figure reaches disk: rendered in memory and written
-atomically (:func:`casmm.store.atomic_write_bytes`), so a killed run never leaves half a PNG.
+Importing this module never selects a matplotlib backend. A figure is made by :func:`new_figure`:
+through pyplot when the caller has imported it (a notebook after ``%matplotlib inline``, a script
+using ``plt``), so the caller's backend shows it; otherwise as a plain
+:class:`matplotlib.figure.Figure` on an Agg canvas, which needs no display and no GUI toolkit (the
+CLI, ``make reproduce``). :func:`save_figure` is the one way a figure reaches disk: rendered in
+memory and written atomically (:func:`casmm.store.atomic_write_bytes`), so a killed run never
+leaves half a PNG.
 """
 
 from __future__ import annotations
 
 import io
+import sys
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from casmm.store import atomic_write_bytes  # noqa: E402
+from casmm.store import atomic_write_bytes
 
 __all__ = ["fig_tracking", "fig_constraints", "fig_inputs", "fig_left_wheel", "save_paper_figures", "save_figure",
-           "fig_self_motion", "save_self_motion_figure", "SELF_MOTION_LINES"]
+           "fig_self_motion", "save_self_motion_figure", "SELF_MOTION_LINES", "new_figure"]
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, **kwargs):
+    """``(fig, axes)`` like ``pyplot.subplots``, without choosing a backend.
+
+    Parameters
+    ----------
+    nrows, ncols : int
+        Grid of axes.
+    **kwargs
+        ``figsize`` goes to the figure, the rest (``sharex``, ``squeeze``, ...) to ``subplots``.
+
+    Notes
+    -----
+    pyplot is used only if it is already imported (then the caller has a backend and wants its
+    figures managed by pyplot: shown inline in a notebook, closed by :func:`save_figure`); else the
+    figure is a plain ``Figure`` with a ``FigureCanvasAgg``, garbage-collected like any object.
+    """
+    figsize = kwargs.pop("figsize", None)
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:
+        return plt.subplots(nrows, ncols, figsize=figsize, **kwargs)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
+
 
 _AXES = (("X^w", 2), ("Y^w", 0), ("Z^w", 1))  # world axis label, index in X_T = (y, z, x)
 
@@ -34,7 +65,7 @@ def _finish(fig, bottom_row, title: str):
 
 def fig_tracking(res, title="Robust controller"):
     """Figure 3: desired vs actual tip position on each world axis, and the force."""
-    fig, ax = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    fig, ax = new_figure(2, 2, figsize=(10, 6.5), sharex=True)
     for a, (name, i) in zip(ax.flat[:3], _AXES):
         a.plot(res.t, res.X_d[:, i], "k--", lw=1.2, label="desired")
         a.plot(res.t, res.X_T[:, i], "C0", lw=1.2, label="actual")
@@ -51,7 +82,7 @@ def fig_tracking(res, title="Robust controller"):
 
 def fig_constraints(res, title="Robust controller"):
     """Figure 4: holonomic constraint Theta (41) and nonholonomic residual (39)."""
-    fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    fig, ax = new_figure(2, 1, figsize=(9, 5.5), sharex=True)
     c = res.contact > 0.5
     ax[0].plot(res.t, res.Theta, "C0", lw=1.0, label=r"$\Theta(X_T)$ (gap, m)")
     ax[0].fill_between(res.t, res.Theta.min(), res.Theta.max(), where=c, color="C2", alpha=0.12, label="in contact")
@@ -69,7 +100,7 @@ def fig_constraints(res, title="Robust controller"):
 
 def fig_inputs(res, title="Robust controller"):
     """Figure 5: the four control torques."""
-    fig, ax = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    fig, ax = new_figure(2, 2, figsize=(10, 6), sharex=True)
     names = (r"$\tau_L$", r"$\tau_R$", r"$\tau_1$", r"$\tau_2$")
     for i, (a, n) in enumerate(zip(ax.flat, names)):
         a.plot(res.t, res.tau[:, i], "C0", lw=0.9)
@@ -80,7 +111,7 @@ def fig_inputs(res, title="Robust controller"):
 
 def fig_left_wheel(runs: dict):
     """Figure 6: left-wheel speed and torque for each (controller, condition) run."""
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, ax = new_figure(2, 1, figsize=(9, 6), sharex=True)
     for (ctrl, cond), res in sorted(runs.items()):
         ls = "-" if ctrl == "robust" else "--"
         ax[0].plot(res.t, res.nu[:, 0], ls, lw=0.9, label=f"{ctrl}, condition {cond}")
@@ -126,7 +157,7 @@ def fig_self_motion(headings: dict):
     panels = sorted({(c, k) for c, k, _, _ in headings}, key=lambda ck: (ck[0] != "robust", ck[0], ck[1]))
     ncol = 2 if len(panels) > 1 else 1
     nrow = -(-len(panels) // ncol)
-    fig, ax = plt.subplots(nrow, ncol, figsize=(5.5 * ncol, 3.6 * nrow), sharex=True, squeeze=False)
+    fig, ax = new_figure(nrow, ncol, figsize=(5.5 * ncol, 3.6 * nrow), sharex=True, squeeze=False)
     for a, (ctrl, cond) in zip(ax.flat, panels):
         for (plant, mode), (label, style) in SELF_MOTION_LINES.items():
             run = headings.get((ctrl, cond, plant, mode))
@@ -163,5 +194,7 @@ def save_figure(fig, path, **savefig_kwargs) -> Path:
     try:
         fig.savefig(buf, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
     finally:
-        plt.close(fig)
+        plt = sys.modules.get("matplotlib.pyplot")
+        if plt is not None:
+            plt.close(fig)  # a pyplot-managed figure stays open until closed; a plain Figure is just dropped
     return atomic_write_bytes(path, buf.getvalue())

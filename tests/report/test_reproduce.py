@@ -1,11 +1,13 @@
 """casmm.report.reproduce: the run cache (casmm.store.ArrayCache) and the atomic report files."""
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from casmm.control import RobustController
+from casmm.errors import ConfigError
 from casmm.loop import ClosedLoop
 from casmm.report.plots import save_paper_figures
 from casmm.report.reproduce import _csv_text, run_cached, run_key
@@ -126,3 +128,78 @@ def test_results_readme_reports_the_null_space_rows():
     lines = []
     _null_space_bullets(lines.append, F, {})
     assert lines == []
+
+
+def test_caches_live_in_the_cache_root_not_in_the_package(tmp_path, monkeypatch):
+    """$CASMM_CACHE_DIR moves every cache; a reproduce-cache write touches nothing under casmm/."""
+    import casmm
+    from casmm.report import reproduce as rp
+    from casmm.store import cache_dir
+
+    pkg = Path(casmm.__file__).resolve().parent
+
+    def snapshot():
+        return {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in pkg.rglob("*")
+                if p.is_file() and "__pycache__" not in p.parts}
+
+    monkeypatch.setenv("CASMM_CACHE_DIR", str(tmp_path / "root"))
+    assert cache_dir("reproduce") == tmp_path / "root" / "reproduce"
+    assert rp._default_cache() == tmp_path / "root" / "reproduce"
+    before = snapshot()
+    loop = ClosedLoop(RobustController(), Scenario.paper(1))
+    monkeypatch.setattr(loop, "run", lambda *a, **k: _fake_result(loop))
+    run_cached(loop, "vm", rp._default_cache())
+    assert [p.name for p in (tmp_path / "root" / "reproduce").iterdir()] == [f"{run_key(loop)}.npz"]
+    assert snapshot() == before
+    assert not any(str(p).startswith(str(pkg)) for p in (tmp_path / "root").rglob("*"))
+    monkeypatch.delenv("CASMM_CACHE_DIR")
+    from platformdirs import user_cache_dir
+
+    assert cache_dir("reproduce") == Path(user_cache_dir("casmm", appauthor=False)) / "reproduce"
+    assert pkg not in cache_dir("reproduce").resolve().parents
+    with pytest.raises(ConfigError, match="cache kind"):
+        cache_dir("../x")
+
+
+def _fake_result(loop):
+    from casmm.loop import SimResult
+
+    return SimResult(data={"t": np.zeros(2)}, x=np.zeros((2, 3)), dt=1e-3, provenance={}, wall_s=0.0)
+
+
+def test_progress_lines_count_and_estimate():
+    from casmm.store import Progress
+
+    t = [0.0]
+    lines = []
+    prog = Progress(4, lines.append, "runs", clock=lambda: t[0])
+    t[0] = 2.0
+    prog.step("a")
+    t[0] = 4.0
+    prog.step("b")
+    prog.note("writing")
+    t[0] = 130.0
+    prog.step("c", n=2)
+    assert lines == ["[1/4 runs] a (elapsed 2.0 s, ETA 6.0 s)", "[2/4 runs] b (elapsed 4.0 s, ETA 4.0 s)",
+                     "writing", "[4/4 runs] c (elapsed 2 min 10 s, done)"]
+    quiet = Progress(4, None)
+    quiet.step("a")  # silent, still counts
+    assert quiet.n == 1
+
+
+def test_reproduce_reports_progress_per_configuration(tmp_path, monkeypatch):
+    """The Table 6 stage reports one [n/N runs] line per configuration through Progress (runs stubbed)."""
+    import inspect
+    from types import SimpleNamespace
+
+    from casmm.report import reproduce as rp
+
+    monkeypatch.setattr(rp, "_loop", lambda case: SimpleNamespace(stability=lambda res, every: {}))
+    monkeypatch.setattr(rp, "run_cached", lambda loop, backend, cache: SimpleNamespace(metrics=lambda: {"rmse_x": 0.1}))
+    monkeypatch.setattr(rp, "_initial_torque", lambda loop: np.zeros(4))
+    lines = []
+    runs, metrics = rp._table6_runs("vm", tmp_path, lambda msg: None, rp.Progress(rp.N_RUNS, lines.append, "runs"))
+    assert len(metrics) == 4
+    assert [ln.split("]")[0] for ln in lines] == [f"[{n}/{rp.N_RUNS} runs" for n in (1, 2, 3, 4)]
+    assert lines[0].split("] ")[1].startswith("robust/c1/task/scheduled/rk4x1 (elapsed ")
+    assert inspect.signature(rp.reproduce).parameters["progress"].default is None  # quiet unless asked

@@ -62,10 +62,18 @@ def default_alpha_grid(n_random: int, rng) -> list:
     return alpha_grid
 
 
+def _left(deadline: float) -> str:
+    """``, time budget left N s`` (the search's ETA bound: it stops there at the latest); empty for a
+    budget of more than a day (an unlimited search, e.g. the gain study's ``time_limit=1e9``)."""
+    left = max(deadline - time.perf_counter(), 0.0)
+    return f", time budget left {left:.0f} s" if left < 86400 else ""
+
+
 def _search_alphas(problem, certificate, alpha_grid, margin, max_peak_torque, hist, deadline, say):
     """For each alpha candidate: k from (29) at rho(||z(t0)||), certify, retry with the certificate's k, simulate."""
     paper = Gains.paper()
-    for a1, a2 in alpha_grid:
+    alpha_grid = list(alpha_grid)
+    for i, (a1, a2) in enumerate(alpha_grid, start=1):
         if time.perf_counter() > deadline:
             break
         probe = Gains(k=(1.0, 1.0, 1.0), alpha1=a1, alpha2=a2, K_lambda=paper.K_lambda)
@@ -77,7 +85,8 @@ def _search_alphas(problem, certificate, alpha_grid, margin, max_peak_torque, hi
         k = (1 + margin) * kreq
         gains = Gains(k=(k, k, k), alpha1=a1, alpha2=a2, K_lambda=paper.K_lambda)
         tau0 = problem.tau0(gains)
-        say(f"alpha1={np.round(a1, 3).tolist()} alpha2={np.round(a2, 3).tolist()}: rho={rho:.3g}, "
+        say(f"[{i}/{len(alpha_grid)} alpha candidates{_left(deadline)}] "
+            f"alpha1={np.round(a1, 3).tolist()} alpha2={np.round(a2, 3).tolist()}: rho={rho:.3g}, "
             f"k_req={kreq:.3g}, tau(0)={tau0:.3g}")
         if max_peak_torque is not None and tau0 > max_peak_torque:
             hist.record(gains, None, {"tau0": tau0}, f"tau(0) = {tau0:.3g} > budget {max_peak_torque:g}")
@@ -102,7 +111,7 @@ def _search_gains(problem, certificate, n_random, rng, max_peak_torque, hist, de
     """Seeded random search over all log-gains around the paper's (simulate first, certify within budget)."""
     base = gains_to_log(Gains.paper())
     cands = [base] + [base + rng.normal(0, 1.0, base.size) for _ in range(n_random)]
-    for th in cands:
+    for i, th in enumerate(cands, start=1):
         if time.perf_counter() > deadline:
             break
         gains = gains_from_log(th)
@@ -113,7 +122,8 @@ def _search_gains(problem, certificate, n_random, rng, max_peak_torque, hist, de
             continue
         cert = problem.certify(gains, certificate)
         hist.record(gains, cert, ev)
-        say(f"candidate {len(hist.rows)}: valid={cert.valid} eps3={cert.eps3:.3g} ({cert.reason[:80]})")
+        say(f"[{i}/{len(cands)} gain candidates{_left(deadline)}] candidate {len(hist.rows)}: valid={cert.valid} "
+            f"eps3={cert.eps3:.3g} ({cert.reason[:80]})")
 
 
 def _bound_result(problem, certificate, history, max_peak_torque, prov, wall) -> TuneResult:

@@ -160,9 +160,11 @@ class _Iterates:
     before it may become the answer; refused ones are listed in :attr:`rejected`.
     """
 
-    def __init__(self, problem, objective: _MeanObjective, x_start, max_peak_torque, budget: TimeBudget, say):
+    def __init__(self, problem, objective: _MeanObjective, x_start, max_peak_torque, budget: TimeBudget, say,
+                 max_iter: int | None = None):
         self.problem, self.objective, self.max_peak_torque, self.budget, self.say = (
             problem, objective, max_peak_torque, budget, say)
+        self.max_iter = max_iter
         self.hist, self.rejected = [], []
         self.best_x, self.best_J = x_start.copy(), objective(x_start)[0]
         self.stopped = False
@@ -179,8 +181,22 @@ class _Iterates:
                 note = f"  [rejected: {why[:90]}]"
             else:
                 self.best_x, self.best_J = np.array(x, float), J
-        self.say(f"  iter {len(self.hist)}: J = {J:.4f}, smooth peak torque {smax:.1f} N m "
-                 f"({self.budget.elapsed():.0f} s){note}")
+        self.say(f"  iter {self._count()}: J = {J:.4f}, smooth peak torque {smax:.1f} N m "
+                 f"({self._times()}){note}")
+
+    def _count(self) -> str:
+        n = len(self.hist)
+        return f"{n}/{self.max_iter}" if self.max_iter else str(n)
+
+    def _times(self) -> str:
+        """``elapsed 12 s, ETA <= 30 s``: the mean time per iteration times the iterations left,
+        capped by the time budget (the search stops at whichever comes first; an upper estimate,
+        since the optimizer may also stop early on convergence)."""
+        el, n = self.budget.elapsed(), len(self.hist)
+        left = max(self.budget.seconds - el, 0.0)
+        if self.max_iter:
+            left = min(left, el / n * max(self.max_iter - n, 0))
+        return f"elapsed {el:.0f} s, ETA <= {left:.0f} s"
 
     def callback(self, x) -> None:
         """SciPy's per-iteration callback: record, then stop the search once the budget is spent
@@ -334,7 +350,7 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
     objective = _MeanObjective(funs, th0, free)
     budget = TimeBudget(time_limit)
     x_start = th0[free]
-    iterates = _Iterates(problem, objective, x_start, max_peak_torque, budget, say)
+    iterates = _Iterates(problem, objective, x_start, max_peak_torque, budget, say, max_iter=max_iter)
     lo, hi = _search_box(th0, free, span)
     say(f"gradient search ({method}, exact gradients through the closed-loop mapaccum)")
     if method == "slsqp":
