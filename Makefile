@@ -8,7 +8,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.casmm-installed
 PYTEST_ARGS ?=
 
-.PHONY: all setup test test-all reproduce compare bench clean
+.PHONY: all setup test test-all check-slow reproduce compare bench clean
 
 all: test
 
@@ -28,6 +28,10 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# the slow variants alone (kill tests of tune and the gain study, 12 s engine runs, ...)
+check-slow: $(STAMP)
+	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 # the paper's study, then the longer studies (each resumes from its cache; the gain study writes
 # results/tuned_gains.json, which the embedded and engine studies evaluate, so it runs first)

@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from casmm import modes
+from casmm._validate import as_number
 from casmm.compiled import compile_function
 from casmm.control import make_controller
 from casmm.control.base import Controller
@@ -97,10 +98,11 @@ class SimOptions:
         modes.check_mode("SimOptions.contact", self.contact, CONTACT_MODES)
         modes.check_mode("SimOptions.force_measurement", self.force_measurement, FORCE_MEASUREMENTS)
         for name in ("filter_tau", "baumgarte"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(f"SimOptions.{name}: must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 100):
+            as_number(f"SimOptions.{name}", getattr(self, name), positive=True)
+        # a NaN threshold made every step a release (6,118 contact switches in 12 s)
+        as_number("SimOptions.release_tol", self.release_tol, nonnegative=True)
+        if not (isinstance(self.substeps, (int, np.integer)) and not isinstance(self.substeps, bool)
+                and 1 <= self.substeps <= 100):
             raise ConfigError(f"SimOptions.substeps: expected an integer in [1, 100], got {self.substeps!r}")
 
 

@@ -47,6 +47,14 @@ def pack_inputs(controller, scenario, params: RobotParams, gains=None, params_ct
     ConfigError
         If ``scales`` does not hold two numbers.
     """
+    # the controller's own record; a law with a null-space term also takes its base law's record
+    accepted = tuple({type(controller.gains), type(getattr(controller, "base", controller).gains)})
+    if gains is not None and not isinstance(gains, accepted):
+        raise ConfigError(f"gains: expected a {accepted[0].__name__} record for the {controller.name} controller, "
+                          f"got {type(gains).__name__}")
+    for name, value in (("params_ctrl", params_ctrl), ("params_plant", params_plant)):
+        if value is not None and not isinstance(value, RobotParams):
+            raise ConfigError(f"{name}: expected a RobotParams, got {type(value).__name__}")
     dist = scenario.disturbance
     if scales is None:
         sc = np.array([dist.ext_scale, dist.unc_scale])

@@ -68,6 +68,8 @@ def results_readme(s: dict) -> str:
     w("| `fig_self_motion.png` | `casmm reproduce` | platform heading vs time: task plant, joint plant without and "
       "with the null-space term (`casmm simulate --plant joint --null-space damp`), both controllers and conditions |")
     w("| `trajectory_continuity.md` | `casmm reproduce` | where Table 3 is not C1 |")
+    w("| `conditioning.md` | `casmm reproduce` | smallest singular value of J_jt along the Table 6 runs (how far from the "
+      "singular configurations the task-space model (9) needs to avoid) |")
     w("| `model_report.txt` | `casmm reproduce` (`casmm report`) | model readings, M(q0), initial tip |")
     w("| `summary.json` | `casmm reproduce` | the Table 6 metrics as JSON |")
     w("")

@@ -167,3 +167,30 @@ def test_bad_backend_and_inputs():
         loop.inputs(scales=(1.0,))
     with pytest.raises(ConfigError, match="controller: expected a casmm Controller"):
         ClosedLoop("robust", Scenario.nominal())
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: SimOptions(contact="unilateral", release_tol=float("nan")), "SimOptions.release_tol"),
+    (lambda: SimOptions(release_tol=-1.0), "SimOptions.release_tol"),
+    (lambda: SimOptions(filter_tau=True), "SimOptions.filter_tau"),
+    (lambda: SimOptions(baumgarte="fast"), "SimOptions.baumgarte"),
+    (lambda: SimOptions(substeps=True), "SimOptions.substeps"),
+])
+def test_sim_options_name_the_bad_field(make, field):
+    from casmm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=field):
+        make()
+
+
+def test_run_arguments_are_checked_before_the_run():
+    """A dict for gains or a string for parameters used to end in an AttributeError deep inside."""
+    from casmm.errors import ConfigError
+
+    loop = ClosedLoop(RobustController(), Scenario.paper(1))
+    with pytest.raises(ConfigError, match="gains: expected a Gains record"):
+        loop.inputs(gains={"k": 1})
+    with pytest.raises(ConfigError, match="params_plant: expected a RobotParams"):
+        loop.inputs(params_plant="abc")
+    with pytest.raises(ConfigError, match="scales"):
+        loop.inputs(scales=[1.0])

@@ -203,3 +203,19 @@ def test_reproduce_reports_progress_per_configuration(tmp_path, monkeypatch):
     assert [ln.split("]")[0] for ln in lines] == [f"[{n}/{rp.N_RUNS} runs" for n in (1, 2, 3, 4)]
     assert lines[0].split("] ")[1].startswith("robust/c1/task/scheduled/rk4x1 (elapsed ")
     assert inspect.signature(rp.reproduce).parameters["progress"].default is None  # quiet unless asked
+
+
+def test_conditioning_finds_the_smallest_singular_value_along_a_run():
+    """Known answer: a run that passes the straight-up arm (theta_2 = pi/2, J_jt singular) has sigma_min ~ 0 there."""
+    from casmm.loop import SimResult
+    from casmm.report.reproduce import conditioning
+
+    t = np.linspace(0.0, 1.0, 11)
+    q = np.zeros((11, 5))
+    q[:, 3] = 0.3
+    q[:, 4] = np.r_[np.linspace(0.4, np.pi / 2, 6), np.linspace(np.pi / 2, 0.4, 6)[1:]]  # up and back
+    c = conditioning(SimResult(data={"q": q, "t": t}, x=np.zeros((11, 1)), dt=0.1))
+    assert c["t"] == 0.5 and c["sigma_min"] < 1e-12
+    q[:, 4] = 0.4
+    c = conditioning(SimResult(data={"q": q, "t": t}, x=np.zeros((11, 1)), dt=0.1))
+    assert c["sigma_min"] > 1e-3 and np.isfinite(c["cond_max"])
