@@ -104,15 +104,28 @@ def fmt(x, spec=".4g"):
 
 
 def tuned_gains(store: RowStore, quick: bool) -> dict:
-    """Tracking-tuned (SLSQP, exact gradients) and Nelder-Mead gains, stored under the key ``tuned``."""
+    """Tracking-tuned (SLSQP, exact gradients) and Nelder-Mead gains, stored under the key ``tuned``.
+
+    Each result is stored as soon as it exists (``tuned-gradient`` before the baseline starts), so
+    a kill during the baseline keeps the gradient run and the rerun runs the baseline only.
+    """
     row = store.get("tuned")
     if row is not None:
         return row["data"]
-    problem = RobotProblem()
+    data = {}
+    grad = store.get("tuned-gradient")
+    if grad is not None:
+        data["gradient"] = grad["data"]
+
+    def keep(name, result):
+        data[name] = result.to_dict()
+        if name == "gradient":
+            store.add({"key": "tuned-gradient", "data": data[name]})
+
     limit = 40.0 if quick else 150.0
-    runs = tune_tracking(problem, max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 80,
-                         seed=SEED, progress=log)
-    data = {k: v.to_dict() for k, v in runs.items()}
+    tune_tracking(RobotProblem(), max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 80, seed=SEED,
+                  progress=log, on_result=keep, gradient_wall_s=grad["data"]["wall_s"] if grad is not None else None)
+    data = {k: data[k] for k in ("gradient", "baseline")}
     store.add({"key": "tuned", "data": data})
     return data
 

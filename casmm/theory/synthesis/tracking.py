@@ -312,7 +312,8 @@ def _gradient_result(problem, objective, iterates, x0, ref_ev, free, max_peak_to
 def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_torque: float | None = None,
                   certificate: str | None = None, x0: Gains | None = None, method: str = "slsqp",
                   time_limit: float = 120.0, max_iter: int = 30, baseline: bool = True, seed: int = 0,
-                  fixed=("K_lambda",), span: float | None = 100.0, progress=None) -> dict:
+                  fixed=("K_lambda",), span: float | None = 100.0, progress=None, on_result=None,
+                  gradient_wall_s: float | None = None) -> dict:
     """Simulation-driven tuning with exact gradients, and a derivative-free baseline at equal wall time.
 
     Minimises ``J(theta)`` (:func:`tracking_objective`, normalised by the metrics of ``x0`` — by
@@ -332,10 +333,16 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
     search. With ``certificate``, the final gains must be certified by it; if not, the result
     says so.
 
+    ``on_result(name, TuneResult)`` is called as soon as each result exists (``"gradient"``, then
+    ``"baseline"``), so a caller can store the gradient run before the baseline starts: a kill
+    during the baseline then loses only the baseline. ``gradient_wall_s`` resumes such a run: the
+    gradient search is skipped and only the baseline runs, for that many seconds.
+
     Returns
     -------
     dict
-        ``{"gradient": TuneResult}`` and, with ``baseline``, ``"baseline": TuneResult``.
+        ``{"gradient": TuneResult}`` and, with ``baseline``, ``"baseline": TuneResult``; with
+        ``gradient_wall_s``, only ``"baseline"``.
     """
     if method not in ("slsqp", "ipopt"):
         raise ConfigError(f"method: expected slsqp or ipopt, got {method!r}")
@@ -352,6 +359,15 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
     x_start = th0[free]
     iterates = _Iterates(problem, objective, x_start, max_peak_torque, budget, say, max_iter=max_iter)
     lo, hi = _search_box(th0, free, span)
+    if gradient_wall_s is not None:
+        if not baseline:
+            raise ConfigError("gradient_wall_s: resumes the baseline only; it needs baseline=True")
+        say(f"derivative-free baseline (Nelder-Mead) for the stored gradient run's {gradient_wall_s:.0f} s")
+        out = {"baseline": _nelder_mead(problem, objective, weights, refs, x_start, lo, hi, max_peak_torque,
+                                        float(gradient_wall_s), seed, x0)}
+        if on_result is not None:
+            on_result("baseline", out["baseline"])
+        return out
     say(f"gradient search ({method}, exact gradients through the closed-loop mapaccum)")
     if method == "slsqp":
         _slsqp(objective, iterates, x_start, lo, hi, max_peak_torque, max_iter)
@@ -366,10 +382,14 @@ def tune_tracking(problem: RobotProblem, weights: dict | None = None, max_peak_t
             "fixed": list(fixed)}
     out = {"gradient": _gradient_result(problem, objective, iterates, x0, ref_ev, free, max_peak_torque, certificate,
                                         wall_grad, f"tracking ({method}, exact gradients)", prov)}
+    if on_result is not None:
+        on_result("gradient", out["gradient"])
     if baseline:
         say(f"derivative-free baseline (Nelder-Mead) for the same {wall_grad:.0f} s")
         out["baseline"] = _nelder_mead(problem, objective, weights, refs, x_start, lo, hi, max_peak_torque,
                                        wall_grad, seed, x0)
+        if on_result is not None:
+            on_result("baseline", out["baseline"])
     return out
 
 

@@ -65,3 +65,19 @@ def test_time_budget():
     assert not TimeBudget(1e9).spent()
     b = TimeBudget(-1.0)                      # already spent: elapsed() >= 0 > -1
     assert b.spent() and b.elapsed() >= 0.0
+
+
+def test_each_result_is_handed_over_as_it_exists_and_the_baseline_resumes_alone():
+    """A kill during the Nelder-Mead baseline must not lose the gradient run (issue 11): on_result sees
+    "gradient" before the baseline starts, and gradient_wall_s runs the baseline only."""
+    pb = RobotProblem(scenarios=[Scenario.paper(1)])
+    seen = []
+    out = tune_tracking(pb, time_limit=0.0, max_iter=1, baseline=True, span=2.0,
+                        on_result=lambda name, res: seen.append((name, res)))
+    assert [n for n, _ in seen] == ["gradient", "baseline"] and seen[0][1] is out["gradient"]
+    seen.clear()
+    resumed = tune_tracking(pb, time_limit=0.0, max_iter=1, span=2.0, gradient_wall_s=0.0,
+                            on_result=lambda name, res: seen.append(name))
+    assert list(resumed) == ["baseline"] and seen == ["baseline"]
+    with pytest.raises(ValueError, match="gradient_wall_s"):
+        tune_tracking(pb, baseline=False, gradient_wall_s=1.0)
