@@ -27,9 +27,11 @@ import errno
 import fcntl
 import hashlib
 import json
+import logging
 import math
 import os
 import re
+import sys
 import tempfile
 import time
 import weakref
@@ -41,7 +43,7 @@ import numpy as np
 from casmm.errors import ConfigError
 
 __all__ = ["CACHE_ENV", "STALE_TMP_S", "ArrayCache", "Progress", "RowStore", "atomic_write_bytes", "atomic_write_text",
-           "cache_dir", "cache_root", "digest", "source_digest"]
+           "cache_dir", "cache_root", "digest", "source_digest", "configure_progress_log"]
 
 #: Environment variable that moves every casmm cache (its value is the root folder).
 CACHE_ENV = "CASMM_CACHE_DIR"
@@ -83,6 +85,19 @@ def cache_dir(kind: str) -> Path:
     if not isinstance(kind, str) or not re.fullmatch(r"[a-z0-9][a-z0-9-]*", kind):
         raise ConfigError(f"cache kind: expected a lower-case name such as 'reproduce', got {kind!r}")
     return cache_root() / kind
+
+
+def configure_progress_log(logger: logging.Logger, prefix: str, quiet: bool = False) -> logging.Logger:
+    """Send ``logger``'s progress lines to stderr as ``<prefix>: <message>``; ``quiet`` keeps warnings only.
+
+    What a long script (the studies) calls once in ``main`` instead of setting a module flag.
+    """
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{prefix}: %(message)s"))
+    logger.handlers[:] = [handler]
+    logger.propagate = False
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+    return logger
 
 
 class Progress:

@@ -23,13 +23,13 @@ from __future__ import annotations
 import argparse
 import functools
 import io
+import logging
 import math
 import os
 import platform
 import re
 import shutil
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -42,10 +42,29 @@ from casmm.control.gains import Gains, load_gains
 from casmm.export import C_OPT_FLAGS, C_WARN_FLAGS, export, function_sha256
 from casmm.loop import ClosedLoop, SampledLoop
 from casmm.scenario import Scenario
-from casmm.store import Progress, RowStore, atomic_write_bytes, atomic_write_text, cache_dir, digest
-from casmm.theory.sampled_data import (CHATTER_TOL, filter_beta, fit_growth, force_kick_response, force_loop_summary,
-                                       k_lambda_max, local_instability, path_inertias, rigid_pole, tau_noise_gain,
-                                       velocity_loop_rate_limit, wall_damping)
+from casmm.store import (
+    Progress,
+    RowStore,
+    atomic_write_bytes,
+    atomic_write_text,
+    cache_dir,
+    configure_progress_log,
+    digest,
+)
+from casmm.theory.sampled_data import (
+    CHATTER_TOL,
+    filter_beta,
+    fit_growth,
+    force_kick_response,
+    force_loop_summary,
+    k_lambda_max,
+    local_instability,
+    path_inertias,
+    rigid_pole,
+    tau_noise_gain,
+    velocity_loop_rate_limit,
+    wall_damping,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,14 +90,14 @@ WALL_K_LAMBDA = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 12250.0)
 TV_OSC = 5.0
 #: Bump when the summary stored per row changes (old rows are then recomputed).
 ROW_VERSION = 4
-#: ``--quiet`` sets this: no progress lines (errors are still reported).
-_QUIET = False
+#: Progress lines go through logging (configured in ``main``: ``--quiet`` raises the level), so no
+#: module state is set at run time.
+LOG = logging.getLogger("casmm.studies.embedded_study")
 
 
 def _say(msg: str) -> None:
     """A progress line on stderr (``embedded_study: ...``), unless ``--quiet``."""
-    if not _QUIET:
-        print(f"embedded_study: {msg}", file=sys.stderr, flush=True)
+    LOG.info(msg)
 
 #: The configuration recommended for shipping (see the report): normal-axis gain k_3 lowered so the
 #: wall resonance band and the free-motion rate limit clear 1 kHz, and a 20 ms first-order force
@@ -140,7 +159,7 @@ def run_row(rows, section, gains: Gains, scenario, *, dt=1e-3, substeps=1, delay
                          "lambda_d": res.lambda_d[idx].tolist()}
     rows.add(row)
     _say(f"  {section:8s} {label:38s} {'stable' if row['stable'] else 'UNSTABLE':8s} "
-          f"({row['wall_s']:.2f} s)", flush=True)
+          f"({row['wall_s']:.2f} s)")
     return row
 
 
@@ -250,8 +269,7 @@ def main(argv=None) -> int:
                          "$CASMM_CACHE_DIR/embedded-study if set)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
-    global _QUIET
-    _QUIET = args.quiet
+    configure_progress_log(LOG, "embedded_study", args.quiet)
     stages = Progress(5 if args.no_bench else 6, _say if not args.quiet else None, "stages")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -22,8 +22,8 @@ import argparse
 import csv
 import io
 import json
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -32,10 +32,30 @@ import numpy as np
 from casmm.control.gains import Gains
 from casmm.loop import SimOptions
 from casmm.scenario import Scenario
-from casmm.store import Progress, RowStore, atomic_write_bytes, atomic_write_text, digest, source_digest
-from casmm.theory import (CERTIFICATES, ConfigurationRegion, RobotProblem, bound_curves_sampled, default_s_grid,
-                          initial_z, k_required_29, pareto_front, reference_run, trajectory_check, tune_bound,
-                          tune_tracking, verify)
+from casmm.store import (
+    Progress,
+    RowStore,
+    atomic_write_bytes,
+    atomic_write_text,
+    configure_progress_log,
+    digest,
+    source_digest,
+)
+from casmm.theory import (
+    CERTIFICATES,
+    ConfigurationRegion,
+    RobotProblem,
+    bound_curves_sampled,
+    default_s_grid,
+    initial_z,
+    k_required_29,
+    pareto_front,
+    reference_run,
+    trajectory_check,
+    tune_bound,
+    tune_tracking,
+    verify,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,13 +77,14 @@ STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params
 ROWS_FILE = "gain_study_rows.jsonl"
 
 
-#: ``--quiet`` sets this: no progress lines on stderr (errors are still reported).
-QUIET = False
+#: Progress lines go through logging (configured in ``main``: ``--quiet`` raises the level), so no
+#: module state is set at run time.
+LOG = logging.getLogger("casmm.studies.gain_study")
 
 
 def log(msg):
-    if not QUIET:
-        print(f"gain_study: {msg}", file=sys.stderr, flush=True)
+    """A progress line on stderr (``gain_study: ...``), unless ``--quiet``."""
+    LOG.info(msg)
 
 
 def csv_cells(row: dict, fields) -> dict:
@@ -360,8 +381,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fresh", action="store_true", help=f"discard the stored rows ({ROWS_FILE}) and start over")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
-    global QUIET
-    QUIET = args.quiet
+    configure_progress_log(LOG, "gain_study", args.quiet)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stamp = source_digest(ROOT, STAMP_SOURCES, salt="quick" if args.quick else "full")

@@ -179,3 +179,16 @@ def test_cli_lists_every_command_module():
 
     on_disk = {p.stem for p in (PKG / "commands").glob("*.py") if not p.stem.startswith("_")}
     assert {m.__name__.rsplit(".", 1)[1] for m in cli.COMMANDS} == on_disk
+
+
+def test_studies_only_orchestrate():
+    """studies/*.py set no module state at run time (no ``global``) and edit no ``sys.path``."""
+    bad = []
+    for path in sorted((PKG.parent / "studies").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Global):
+                bad.append(f"{path.name}:{node.lineno} global {', '.join(node.names)}")
+            if isinstance(node, ast.Attribute) and node.attr == "path" and getattr(node.value, "id", "") == "sys":
+                bad.append(f"{path.name}:{node.lineno} sys.path")
+    assert not bad, "\n".join(bad)

@@ -334,3 +334,16 @@ def test_atomic_writes_give_ordinary_file_modes(tmp_path):
         os.umask(mask)
     assert stat.S_IMODE(p.stat().st_mode) == 0o644
     assert stat.S_IMODE(q.stat().st_mode) == 0o644
+
+
+def test_progress_log_prefix_and_quiet(capsys):
+    import logging
+
+    from casmm.store import configure_progress_log
+
+    log = configure_progress_log(logging.getLogger("casmm.test.progress"), "study", quiet=False)
+    log.info("row 1/2")
+    configure_progress_log(log, "study", quiet=True).info("hidden")
+    log.warning("kept")
+    err = capsys.readouterr().err
+    assert err == "study: row 1/2\nstudy: kept\n"
