@@ -59,6 +59,20 @@ def _mapped_jacobian(n: int):
     return model_functions().J_jt.map(n)
 
 
+def task_jacobians(q) -> np.ndarray:
+    """``J_jt(q_k)`` (eq. (7)) for every sample, (n, 3, 4), by one mapped Function with the paper's geometry.
+
+    ``J_jt`` depends on the geometry alone, which the Section 4 disturbance does not perturb, so
+    these are the true plant's Jacobians on both test conditions.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    n = q.shape[0]
+    if n == 0:
+        return np.zeros((0, 3, 4))
+    J = np.asarray(_mapped_jacobian(n)(q.T, RobotParams.paper().vector()))           # 3 x 4n
+    return J.reshape(3, n, 4).transpose(1, 0, 2)                                     # n x 3 x 4
+
+
 def null_speed(q, nu) -> np.ndarray:
     """``|(I - J^+ J) nu_k|`` per sample (rad/s): the speed of the joint motion no task coordinate sees.
 
@@ -86,8 +100,7 @@ def null_speed(q, nu) -> np.ndarray:
     n = q.shape[0]
     if n == 0:
         return np.zeros(0)
-    J = np.asarray(_mapped_jacobian(n)(q.T, RobotParams.paper().vector()))           # 3 x 4n
-    J = J.reshape(3, n, 4).transpose(1, 0, 2)                                        # n x 3 x 4
+    J = task_jacobians(q)
     # full rank: I - J^+ J = c c^T / |c|^2 with c the generalised cross product of J's rows
     # (c_i = (-1)^i det(J without column i), J c = 0); a (near-)singular J falls back to pinv
     cof = np.stack([(-1) ** i * np.linalg.det(J[:, :, [j for j in range(4) if j != i]]) for i in range(4)], axis=1)

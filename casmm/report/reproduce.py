@@ -26,8 +26,7 @@ from casmm.control import make_controller
 from casmm.control.gains import NullSpaceGains
 from casmm.control.null_space import with_null_space
 from casmm.loop import METRIC_KEYS, PAPER_TABLE6, ClosedLoop, SimOptions, SimResult
-from casmm.model import model_functions
-from casmm.params import RobotParams
+from casmm.loop.metrics import task_jacobians
 from casmm.scenario import Scenario, continuity_report, format_continuity_report
 from casmm.store import ArrayCache, Progress, atomic_write_text, cache_dir, digest
 
@@ -192,18 +191,15 @@ def _default_cache() -> Path:
 N_RUNS = 4 + 16 + 8
 
 
-def conditioning(res: SimResult, params: RobotParams | None = None) -> dict:
+def conditioning(res: SimResult) -> dict:
     """Smallest singular value of ``J_jt`` along a run: ``sigma_min``, where (``t``), and ``cond_max``.
 
-    ``J_jt`` depends on the geometry only (the Section 4 disturbance perturbs masses and friction),
-    so the nominal parameters give the plant's own Jacobian. Below
-    :data:`~casmm.model.robot.SINGULAR_TOL` the task-space model (9) is undefined; below
-    :data:`~casmm.model.robot.NEAR_SINGULAR_TOL` its terms lose digits (the numpy API warns there).
+    The Jacobians are :func:`casmm.loop.metrics.task_jacobians` (the plant's own: ``J_jt`` depends
+    on the geometry only). Below :data:`~casmm.model.robot.SINGULAR_TOL` the task-space model (9)
+    is undefined; below :data:`~casmm.model.robot.NEAR_SINGULAR_TOL` its terms lose digits (the
+    numpy API warns there).
     """
-    p = (params or RobotParams.paper()).vector()
-    q = np.asarray(res.data["q"], dtype=float)
-    J = np.asarray(model_functions().J_jt.map(len(q))(q.T, p))          # 3 x (4 N), blocks per step
-    sv = np.linalg.svd(J.reshape(3, len(q), 4).transpose(1, 0, 2), compute_uv=False)
+    sv = np.linalg.svd(task_jacobians(res.data["q"]), compute_uv=False)
     k = int(np.argmin(sv[:, -1]))
     return {"sigma_min": float(sv[k, -1]), "t": float(res.data["t"][k]),
             "cond_max": float(np.max(sv[:, 0] / sv[:, -1]))}
