@@ -52,6 +52,19 @@ folder records its owner (host and pid); the first use of a cache folder in a
 process, and every build, removes the ones whose owner is gone (same host) or
 that are older than an hour (:data:`STALE_TMP_S`; no compile takes that long).
 
+Cheap keys
+----------
+Hashing the C source means a hit still builds the Function. :func:`compile_keyed` keys an entry
+on a caller's string instead (e.g. :func:`function_key` of the per-step Function a large map or
+gradient is made of, plus everything else it depends on) and calls the builder only on a miss.
+Its entries keep the integrity record and add ``lib<name>.so.iface`` (names and sparsity of
+every input and output, published before the library), checked against the loaded library in
+place of comparing with the Function.
+
+Flags such as ``-march=native`` make a library specific to the build host's CPU; their keys
+also cover the CPU model and feature flags (``/proc/cpuinfo``), so hosts sharing a cache folder
+(Dask workers on NFS) never load one another's.
+
 Derivatives
 -----------
 A loaded library knows only what was compiled into it. With
@@ -99,7 +112,7 @@ import casadi as ca
 from casmm.errors import CompileError
 from casmm.store import cache_dir
 
-__all__ = ["compile_function", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+__all__ = ["compile_function", "compile_keyed", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
 
 #: Compilers tried, in order, when neither ``compiler=`` nor ``$CC`` is given.
@@ -250,10 +263,27 @@ def _c_source(f: ca.Function, derivs: list[ca.Function], jac_sparsity: bool) -> 
             + "#ifdef __cplusplus\n} /* extern \"C\" */\n#endif\n")
 
 
+def _cpu_identity() -> str:
+    """The CPU model and feature flags (Linux ``/proc/cpuinfo``), or ``platform.processor()``.
+
+    Part of the key when a flag targets the build machine (``-march=native``, ``-mtune=native``):
+    such a library may use instructions another host lacks (SIGILL), so hosts sharing a cache
+    folder (e.g. Dask workers on NFS) must not share it unless their CPUs agree.
+    """
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    keep = [ln for ln in text.splitlines() if ln.split(":")[0].strip() in ("model name", "flags", "Features")]
+    return "\n".join(sorted(set(keep)))
+
+
 def _cache_key(source: str, cc: list[str], flags: tuple[str, ...]) -> str:
     h = hashlib.sha256()
+    # only for host-specific flags, so every other entry keeps its key
+    cpu = (_cpu_identity(),) if any("native" in f for f in flags) else ()
     for part in (_KEY_VERSION, ca.__version__, sys.platform, platform.machine(), shlex.join(cc),
-                 shlex.join(flags), source):
+                 shlex.join(flags), *cpu, source):
         h.update(part.encode())
         h.update(b"\0")  # separator: no two part lists hash alike
     return h.hexdigest()
@@ -408,8 +438,9 @@ def _say(verbose: bool, msg: str) -> None:
 
 
 def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_dir: Path, entry: Path,
-           verbose: bool) -> None:
-    """Compile into a private folder, then publish ``.c``, the integrity record and finally ``.so``."""
+           verbose: bool, extra: dict[str, str] | None = None) -> None:
+    """Compile into a private folder, then publish ``.c``, the integrity record, ``extra`` files
+    (name -> text) and finally ``.so``."""
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{entry.name[:12]}-", dir=cache_dir))
         # who owns the folder, so a later process can tell an orphan from a compile in progress
@@ -433,6 +464,10 @@ def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_
         so_path = entry / f"lib{name}.so"
         os.replace(c_path, entry / f"{name}.c")
         os.replace(record_tmp, _record_path(so_path))  # before the library: a present .so has its record
+        for fname, text in (extra or {}).items():
+            (tmp / fname).write_text(text)
+            _fsync(tmp / fname)
+            os.replace(tmp / fname, entry / fname)
         os.replace(so_tmp, so_path)  # last: its presence marks a complete entry
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -532,3 +567,130 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
         raise CompileError(f"compiled library {so_path} {reason} "
                            f"(compiler {shlex.join(cc)}, flags {shlex.join(flags)})")
     return g
+
+
+# Suffix of the interface record of a keyed entry (compile_keyed): the names and sparsity of
+# every input and output, checked against the loaded library in place of the Function itself.
+_IFACE_SUFFIX = ".iface"
+
+
+def _interface(f: ca.Function) -> str:
+    """Names and sparsity patterns of ``f``'s inputs and outputs as one text (order kept)."""
+    lines = [f"{f.name()} {f.n_in()} {f.n_out()}"]
+    for kind, n, name, sp in (("in", f.n_in(), f.name_in, f.sparsity_in), ("out", f.n_out(), f.name_out,
+                                                                          f.sparsity_out)):
+        for i in range(n):
+            pat = sp(i)
+            pattern = hashlib.sha256(repr((list(pat.colind()), list(pat.row()))).encode()).hexdigest()[:16]
+            lines.append(f"{kind} {name(i)} {pat.size1()}x{pat.size2()} nnz={pat.nnz()} {pattern}")
+    return "\n".join(lines) + "\n"
+
+
+def _load_keyed(name: str, so_path: Path) -> tuple[ca.Function | None, str | None]:
+    """(External, None) for an intact library whose interface is the recorded one, else (None, why not)."""
+    reason = _check_integrity(so_path)
+    if reason is not None:
+        return None, reason
+    try:
+        want = so_path.with_name(so_path.name + _IFACE_SUFFIX).read_text()
+    except (OSError, UnicodeDecodeError):
+        return None, "no integrity record of its interface"
+    try:
+        g = ca.external(name, str(so_path))
+    except RuntimeError:
+        return None, f"does not load as Function {name!r}"
+    return (g, None) if _interface(g) == want else (None, "interface differs from its record")
+
+
+def compile_keyed(key: str, build, *, name: str, flags: tuple[str, ...] = ("-O1",),
+                  cache_dir: str | Path | None = None, compiler: str | None = None,
+                  with_derivatives: bool = False, verbose: bool = False) -> ca.Function:
+    """:func:`compile_function` of ``build()``, cached under a caller's cheap ``key``.
+
+    :func:`compile_function` hashes the generated C, so even a cache hit must build the
+    Function first; for a Function whose symbolic construction is the expensive part (the tune
+    objective's reverse-mode gradient through 12,000 steps: seconds) that is most of the cost.
+    Here a hit loads the library without calling ``build``. The key is the caller's promise that
+    equal keys mean equal Functions: it must cover everything the Function depends on (e.g. the
+    C source of the per-step Function it maps, every constant, and a digest of the code that
+    assembles it, :func:`casmm.store.source_digest`). Compiler, flags, CasADi version and
+    platform are added here, as in :func:`compile_function`.
+
+    The entry keeps the same integrity checks (size and sha256 of the library, checked before
+    every load) and, in place of comparing with ``f``, a record of the interface (names and
+    sparsity of every input and output, ``lib<name>.so.iface``, published before the library)
+    that the loaded library must match; a mismatch or damage rebuilds the entry (with a
+    :class:`DamagedCacheWarning`), as does a missing record.
+
+    Parameters
+    ----------
+    key : str
+        Cheap identity of the Function (any text; hashed).
+    build : callable
+        ``build() -> casadi.Function`` named ``name``; called only on a miss.
+    name : str
+        The Function's name (the library's symbol prefix).
+    flags, cache_dir, compiler, with_derivatives, verbose
+        As in :func:`compile_function`.
+    """
+    if not isinstance(key, str) or not key:
+        raise TypeError(f"key: expected a non-empty string, got {key!r}")
+    if not isinstance(name, str) or not name.isidentifier():
+        raise TypeError(f"name: expected a C identifier, got {name!r}")
+    flags = _check_flags(flags)
+    cc = _require_compiler(compiler)
+    cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    entry = cache_dir / _cache_key(f"keyed\0{name}\0{bool(with_derivatives)}\0{key}", cc, flags)
+    so_path = entry / f"lib{name}.so"
+    if str(cache_dir) not in _swept:
+        _swept.add(str(cache_dir))
+        _sweep_temps(cache_dir, verbose)
+    if so_path.is_file():
+        g, _ = _load_keyed(name, so_path)
+        if g is not None:
+            _say(verbose, f"cache hit (keyed) {so_path}")
+            return g
+    try:
+        entry.mkdir(parents=True, exist_ok=True)
+        lock = open(entry / ".lock", "a")
+    except OSError as exc:
+        raise _not_writable(cache_dir, exc) from None
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        except OSError:
+            _say(verbose, f"no file locking in {cache_dir}; compiling unlocked")
+        if so_path.is_file():
+            g, reason = _load_keyed(name, so_path)
+            if g is not None:
+                _say(verbose, f"compiled by another process: {so_path}")
+                return g
+            if reason.startswith("no integrity record"):
+                _say(verbose, f"rebuilding cache entry without integrity record {so_path}")
+            else:
+                warnings.warn(f"casmm.compiled: damaged cache entry {so_path} ({reason}); rebuilding it",
+                              DamagedCacheWarning, stacklevel=2)
+            so_path.unlink()
+        f = build()
+        if not isinstance(f, ca.Function) or f.is_null() or f.name() != name:
+            raise TypeError(f"build: expected a casadi.Function named {name!r}, got "
+                            f"{f.name() if isinstance(f, ca.Function) else type(f).__name__!r}")
+        derivs, jac_sparsity = _derivative_plan(f, bool(with_derivatives))
+        source = _c_source(f, derivs, jac_sparsity)
+        _sweep_temps(cache_dir, verbose)
+        _build(name, source, cc, flags, cache_dir, entry, verbose,
+               extra={so_path.name + _IFACE_SUFFIX: _interface(f)})
+    g, reason = _load_keyed(name, so_path)
+    if g is None:
+        raise CompileError(f"compiled library {so_path} {reason} "
+                           f"(compiler {shlex.join(cc)}, flags {shlex.join(flags)})")
+    return g
+
+
+def function_key(f: ca.Function) -> str:
+    """sha256 of the C source CasADi generates for ``f``: the identity :func:`compile_function` uses.
+
+    For a small Function (a closed-loop step: ~8 ms) this is the cheap part of a key for
+    :func:`compile_keyed` of a large Function built from it (its ``mapaccum``, a gradient).
+    """
+    return hashlib.sha256(_c_source(f, [], False).encode()).hexdigest()

@@ -494,3 +494,82 @@ def test_default_cache_dir(monkeypatch, tmp_path):
     monkeypatch.delenv("CASMM_CACHE_DIR")
     assert default_cache_dir() == Path(user_cache_dir("casmm", appauthor=False)) / "compiled"
     assert Path(casmm.__file__).resolve().parent not in default_cache_dir().resolve().parents
+
+
+# --- compile_keyed: a cheap caller key, no build on a hit ---------------------------------------
+
+@codegen
+def test_keyed_hit_skips_the_build_and_keeps_the_checks(tmp_path, rng):
+    builds = []
+
+    def build():
+        builds.append(1)
+        return _sx_function()
+
+    g = cm.compile_keyed("sxf v1", build, name="sxf", cache_dir=tmp_path)
+    f = _sx_function()
+    args = _random_inputs(f, rng)
+    assert builds == [1] and _rel(_outputs(g, args)[0], _outputs(f, args)[0]) <= REL_TOL
+    (entry,) = _entries(tmp_path)
+    assert (entry / "libsxf.so").is_file() and (entry / "libsxf.so.sha256").is_file()
+    assert (entry / "libsxf.so.iface").is_file()
+    g2 = cm.compile_keyed("sxf v1", build, name="sxf", cache_dir=tmp_path)   # a hit: build not called
+    assert builds == [1] and _rel(_outputs(g2, args)[1], _outputs(f, args)[1]) <= REL_TOL
+    cm.compile_keyed("sxf v2", build, name="sxf", cache_dir=tmp_path)        # another key: built again
+    assert builds == [1, 1] and len(_entries(tmp_path)) == 2
+
+
+
+_KEYED_CHILD = textwrap.dedent("""
+    import sys, warnings
+    import numpy as np
+    import casmm.compiled as cm
+    from tests.test_compiled import _sx_function, _random_inputs, _outputs, _rel
+
+    warnings.simplefilter("always")
+    f = _sx_function()
+    g = cm.compile_keyed("sxf v1", _sx_function, name="sxf", cache_dir=sys.argv[1])
+    args = _random_inputs(f, np.random.default_rng(3))
+    print(max(_rel(a, b) for a, b in zip(_outputs(g, args), _outputs(f, args))))
+""")
+
+
+def _keyed_child(cache):
+    proc = subprocess.run([sys.executable, "-c", _KEYED_CHILD, str(cache)], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, f"child died with status {proc.returncode} (SIGBUS = -7):\n{proc.stderr}"
+    return float(proc.stdout.split()[-1]), proc.stderr
+
+
+@codegen
+def test_keyed_entry_damaged_or_with_another_interface_is_rebuilt(tmp_path):
+    """The integrity record guards every keyed load too (damage in a child: a loaded library must not change)."""
+    err, log = _keyed_child(tmp_path)
+    assert err <= REL_TOL and "Damaged" not in log
+    (entry,) = _entries(tmp_path)
+    so, iface = entry / "libsxf.so", entry / "libsxf.so.iface"
+    _truncate(so)
+    err, log = _keyed_child(tmp_path)
+    assert err <= REL_TOL and "DamagedCacheWarning" in log and "rebuilding it" in log, log
+    iface.write_text(iface.read_text().replace("in x 3x1", "in x 4x1"))
+    err, log = _keyed_child(tmp_path)
+    assert err <= REL_TOL and "interface differs" in log, log
+    err, log = _keyed_child(tmp_path)
+    assert "Damaged" not in log
+
+
+@codegen
+def test_keyed_build_must_return_the_named_function(tmp_path):
+    with pytest.raises(TypeError, match="named 'other'"):
+        cm.compile_keyed("k", _sx_function, name="other", cache_dir=tmp_path)
+    with pytest.raises(TypeError, match="key"):
+        cm.compile_keyed("", _sx_function, name="sxf", cache_dir=tmp_path)
+
+
+def test_native_flags_key_on_the_cpu(monkeypatch):
+    cc = ["/usr/bin/cc"]
+    a = cm._cache_key("src", cc, ("-O3", "-march=native"))
+    assert cm._cache_key("src", cc, ("-O1",)) == cm._cache_key("src", cc, ("-O1",))
+    monkeypatch.setattr(cm, "_cpu_identity", lambda: "another cpu")
+    assert cm._cache_key("src", cc, ("-O3", "-march=native")) != a          # another host: another entry
+    assert cm._cache_key("src", cc, ("-O1",)) == cm._cache_key("src", cc, ("-O1",))

@@ -11,12 +11,15 @@
   :class:`SimOptions`, :class:`SimResult`, :func:`simulate`;
 * :mod:`~casmm.loop.sampled` — :class:`SampledLoop` (ZOH torque, force-sensor delay and
   filter, compliant wall) and its plant step;
-* :mod:`~casmm.loop.metrics` — the metrics of Table 6 and the constraint residuals.
+* :mod:`~casmm.loop.metrics` — the metrics of Table 6 and the constraint residuals;
+* :mod:`~casmm.loop.batch` — :class:`BatchSimulator`: N runs of one loop in one mapped Function,
+  metrics accumulated inside (its own ``METRIC_KEYS``).
 
 Layers above (engine, export, theory, report, commands, studies) import these names from
 ``casmm.loop``.
 """
 
+from casmm.loop.batch import BatchResult, BatchSimulator
 from casmm.loop.continuous import (BACKENDS, CONTACT_MODES, FORCE_MEASUREMENTS, REF_KEYS, ClosedLoop, DataFields,
                                    SimOptions, SimResult, simulate)
 from casmm.loop.inputs import INPUT_NAMES, input_symbols, pack_inputs
@@ -28,7 +31,8 @@ from casmm.loop.sampled import (CONTACT_MODELS, MAX_DELAY, SampledLoop, plant_me
                                 result_from_arrays)
 from casmm.loop.signals import DESIRED_SIZES, ENGINE_EXTRA, LOOP_OUTPUTS, OUTPUTS, SIGNALS
 
-__all__ = ["ClosedLoop", "SimOptions", "SimResult", "simulate", "SampledLoop", "DataFields", "OUTPUTS",
+__all__ = ["ClosedLoop", "BatchSimulator", "BatchResult", "SimOptions", "SimResult", "simulate", "SampledLoop",
+           "DataFields", "OUTPUTS",
            "LOOP_OUTPUTS", "ENGINE_EXTRA", "SIGNALS", "DESIRED_SIZES", "REF_KEYS", "CONTACT_MODES", "CONTACT_MODELS",
            "FORCE_MEASUREMENTS", "BACKENDS", "MAX_DELAY", "RK4_REAL_LIMIT", "DIVERGENCE_LIMIT", "rk4_stability_factor",
            "rk4_substeps", "onset_projection", "diverged_rows", "first_divergence", "INPUT_NAMES", "input_symbols",

@@ -30,14 +30,14 @@ import numpy as np
 
 from casmm import modes
 from casmm._validate import as_number
-from casmm.compiled import compile_function
+from casmm.compiled import compile_keyed, function_key
 from casmm.control import make_controller
 from casmm.control.base import Controller
 from casmm.control.function import REF_KEYS, affine_split, check_controller, check_scenario, law_output
 from casmm.errors import ConfigError, DivergenceError
 from casmm.loop.inputs import INPUT_NAMES, input_symbols, pack_inputs
-from casmm.loop.integrate import (RK4_REAL_LIMIT, first_divergence, onset_projection, rk4_stability_factor,
-                                  rk4_substeps)
+from casmm.loop.integrate import (DIVERGENCE_LIMIT, RK4_REAL_LIMIT, first_divergence, onset_projection,
+                                  rk4_stability_factor, rk4_substeps)
 from casmm.loop.metrics import compute_metrics
 from casmm.loop.plant import make_plant
 from casmm.loop.signals import DESIRED_SIZES, OUTPUTS
@@ -291,7 +291,16 @@ class ClosedLoop:
         o.update(gap_before=gap_m, vn_before=vn_m)
         self.step = ca.Function("casmm_step", [X, Tm, *A], [X1] + [o[n] for n, _ in OUTPUTS],
                                 ["x", "t", *arg_names], ["x_next"] + [f"y_{n}" for n, _ in OUTPUTS])
-        self.horizon = self.step.mapaccum("casmm_horizon", sc.n_steps)
+
+    @functools.cached_property
+    def horizon(self) -> ca.Function:
+        """:attr:`step` mapped over the scenario with ``mapaccum`` (built on first use: ~0.5 s)."""
+        return self.step.mapaccum("casmm_horizon", self.scenario.n_steps)
+
+    @functools.cached_property
+    def step_key(self) -> str:
+        """Cheap identity of :attr:`step` (sha256 of its generated C) for keyed compiled caches."""
+        return function_key(self.step)
 
     @functools.cached_property
     def rhs(self) -> ca.Function:
@@ -316,15 +325,41 @@ class ClosedLoop:
 
     @functools.cached_property
     def _compiled_horizon(self):
-        return compile_function(self.horizon)
+        # keyed on the step's C source: a cache hit needs neither the mapaccum nor its C (0.5 s)
+        return compile_keyed(f"casmm_horizon-1\0{self.step_key}\0{self.scenario.n_steps}", lambda: self.horizon,
+                             name="casmm_horizon")
+
+    @functools.cached_property
+    def horizon_broadcast(self) -> ca.Function:
+        """:attr:`horizon` with ``g, p_ctrl, p_plant, scales`` as single columns, repeated inside.
+
+        ``(x0, t, g, p_ctrl, p_plant, scales) -> (X, *OUTPUTS)`` with the same arithmetic as
+        :attr:`horizon` (the repetition is a copy): a call passes 62 numbers instead of 12,000
+        columns of them, which CasADi's Python layer would otherwise expand on every call.
+        """
+        n = self.scenario.n_steps
+        h = self.horizon
+        x0, t = ca.MX.sym("x0", self.n_x), ca.MX.sym("t", 1, n)
+        A = [ca.MX.sym(h.name_in(i), h.size1_in(i)) for i in range(2, h.n_in())]
+        return ca.Function("casmm_horizon_b", [x0, t, *A], h(x0, t, *[ca.repmat(a, 1, n) for a in A]),
+                           [h.name_in(i) for i in range(h.n_in())], h.name_out())
+
+    @functools.cached_property
+    def _buffered(self) -> "_BufferedCall":
+        F = compile_keyed(f"casmm_horizon_b-1\0{self.step_key}\0{self.scenario.n_steps}",
+                          lambda: self.horizon_broadcast, name="casmm_horizon_b")
+        return _BufferedCall(F, self.scenario.n_steps, self.scenario.dt)
 
     def horizon_function(self, backend: str = "vm") -> ca.Function:
         """The horizon Function for ``backend`` (``vm`` or ``compiled``)."""
         modes.check_mode("backend", backend, BACKENDS)
         return self.horizon if backend == "vm" else self._compiled_horizon
 
-    def run(self, backend: str = "vm", gains=None, params_ctrl=None, params_plant=None, scales=None) -> SimResult:
+    def run(self, backend: str = "vm", gains=None, params_ctrl=None, params_plant=None, scales=None, *,
+            x0=None) -> SimResult:
         """Simulate the whole horizon and return a :class:`SimResult`.
+
+        ``x0`` (optional) replaces :meth:`initial_state` (the closed-loop state at t = 0).
 
         Raises
         ------
@@ -333,20 +368,48 @@ class ClosedLoop:
             the message says when it first happened and, if so, that RK4 was unstable there.
             (A ``FloatingPointError``.)
         """
-        F = self.horizon_function(backend)
         inp = self.inputs(gains, params_ctrl, params_plant, scales)
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float)
+            if x0.shape != (self.n_x,):
+                raise ConfigError(f"x0: expected the closed-loop state of {self.n_x} numbers, got shape {x0.shape}")
+            inp["x0"] = x0
+        return self.simulate_inputs(inp, backend, gains=gains)
+
+    def simulate_inputs(self, inp: dict, backend: str = "vm", *, check: bool = True, gains=None) -> SimResult:
+        """Run the horizon on packed inputs ``x0, g, p_ctrl, p_plant, scales`` (numeric vectors).
+
+        ``check``: raise :class:`DivergenceError` for a run that blew up (else return it as is).
+        ``gains``: the record for the provenance (default: the controller's own, or the vector ``g``).
+        """
+        modes.check_mode("backend", backend, BACKENDS)
+        args = [inp[k] for k in ("x0", "g", "p_ctrl", "p_plant", "scales")]
         t0 = time.perf_counter()
-        res = F(inp["x0"], inp["t"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
-        wall = time.perf_counter() - t0
-        X = np.asarray(res[0]).T
-        data = {name: np.asarray(val).T.squeeze() if size == 1 else np.asarray(val).T
-                for (name, size), val in zip(OUTPUTS, res[1:])}
-        k = first_divergence(X)
-        if k is not None:
+        if backend == "compiled":
+            # generated code called on preallocated buffers (no per-call conversion by CasADi)
+            X, outs = self._buffered(*args)
+            wall = time.perf_counter() - t0
+            data = {name: val[:, 0] if size == 1 else val for (name, size), val in zip(OUTPUTS, outs)}
+        else:
+            t_row = np.arange(self.scenario.n_steps)[None, :] * self.scenario.dt
+            res = self.horizon(args[0], t_row, *args[1:])
+            wall = time.perf_counter() - t0
+            X = np.asarray(res[0]).T
+            data = {name: np.asarray(val).T.squeeze() if size == 1 else np.asarray(val).T
+                    for (name, size), val in zip(OUTPUTS, res[1:])}
+        # |X| <= limit everywhere (NaN compares false) is the common case of first_divergence, 5x cheaper
+        k = None if np.abs(X).max() <= DIVERGENCE_LIMIT else first_divergence(X)
+        if k is not None and check:
             raise DivergenceError(self._divergence_message(X, k, inp))
-        prov = {"controller": self.controller.name, "gains": self.controller.gains.to_dict() if gains is None
-                else gains.to_dict(), "scenario": self.scenario.name, "options": self.options.__dict__.copy(),
-                "backend": backend, "dt": self.scenario.dt, "scales": inp["scales"].tolist()}
+        if gains is not None:
+            g_prov = gains.to_dict()
+        elif np.array_equal(np.asarray(inp["g"], dtype=float).ravel(), self.controller.gain_vector()):
+            g_prov = self.controller.gains.to_dict()
+        else:
+            g_prov = {"g": np.asarray(inp["g"], dtype=float).ravel().tolist()}
+        prov = {"controller": self.controller.name, "gains": g_prov, "scenario": self.scenario.name,
+                "options": self.options.__dict__.copy(), "backend": backend, "dt": self.scenario.dt,
+                "scales": np.asarray(inp["scales"], dtype=float).ravel().tolist()}
         return SimResult(data=data, x=X, dt=self.scenario.dt, provenance=prov, wall_s=wall)
 
     def _divergence_message(self, X, k, inp) -> str:
@@ -405,6 +468,47 @@ class ClosedLoop:
                     worst.update(max_rk4_factor=float(fac[i]), t=float(result.t[k]), eig=complex(damped[i]))
         worst["margin"] = RK4_REAL_LIMIT / worst["max_abs_lambda_h"] if worst["max_abs_lambda_h"] > 0 else np.inf
         return worst
+
+
+class _BufferedCall:
+    """A compiled horizon evaluated through ``Function.buffer`` with preallocated inputs.
+
+    Inputs are copied into arrays owned here, outputs go to fresh arrays (a result must not
+    be overwritten by the next run), laid out ``(n_steps, rows)`` so that CasADi's column-major
+    ``rows x n_steps`` output is already time along axis 0. The buffer is shared by the calls
+    of one loop, so a lock serializes them (a second buffer costs ~1 ms to create).
+    """
+
+    def __init__(self, F: ca.Function, n_steps: int, dt: float):
+        import threading
+
+        # the buffer reads and writes nonzeros only: the arrays below are laid out for dense ones
+        sparse = [F.name_out(i) for i in range(F.n_out()) if F.nnz_out(i) != F.numel_out(i)]
+        sparse += [F.name_in(i) for i in range(F.n_in()) if F.nnz_in(i) != F.numel_in(i)]
+        if sparse:
+            raise ValueError(f"{F.name()}: buffered call needs dense inputs and outputs; sparse: {sparse}")
+        self.F = F
+        self._lock = threading.Lock()
+        self._buf, self._eval = F.buffer()
+        t_row = np.arange(n_steps)[None, :] * dt   # the same t_k = k dt as ClosedLoop.inputs
+        self._args = [np.zeros(F.nnz_in(0)), np.ascontiguousarray(t_row.ravel())] + \
+            [np.zeros(F.nnz_in(i)) for i in range(2, F.n_in())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        self._shapes = [(F.size2_out(i), F.size1_out(i)) for i in range(F.n_out())]
+
+    def __call__(self, x0, g, p_ctrl, p_plant, scales):
+        outs = [np.empty(s) for s in self._shapes]
+        with self._lock:
+            for a, v in zip([self._args[0], *self._args[2:]], (x0, g, p_ctrl, p_plant, scales)):
+                a[:] = np.asarray(v, dtype=float).ravel()
+            for i, o in enumerate(outs):
+                self._buf.set_res(i, memoryview(o))
+            self._eval()
+            ret = self._buf.ret()
+        if ret != 0:
+            raise RuntimeError(f"{self.F.name()}: evaluation failed (return code {ret})")
+        return outs[0], outs[1:]
 
 
 def simulate(controller="robust", condition: int | None = 1, *, gains=None, plant="task", contact="scheduled",

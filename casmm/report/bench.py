@@ -6,8 +6,12 @@ ratio, because absolute times on a shared 2-core machine move with load.
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -15,7 +19,8 @@ import numpy as np
 
 from casmm.store import atomic_write_text, cache_dir
 
-__all__ = ["bench_simulation", "bench_tracking_gradient", "write_benchmarks"]
+__all__ = ["bench_simulation", "bench_tracking_gradient", "bench_speed_levers", "speed_lever_lines",
+           "write_benchmarks"]
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -110,6 +115,221 @@ def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
     return out
 
 
+def _buffer_call(F, args):
+    """``F`` evaluated through ``Function.buffer`` on preallocated arrays: the generated code's own time.
+
+    Returns the zero-argument evaluator; it keeps the buffer and the arrays alive.
+    """
+    buf, ev = F.buffer()
+    ins = [np.ascontiguousarray(np.asarray(a, dtype=float).T).copy() for a in args]
+    outs = [np.zeros((F.size2_out(i), F.size1_out(i))) for i in range(F.n_out())]
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    for i, o in enumerate(outs):
+        buf.set_res(i, memoryview(o))
+
+    def run():
+        ev()
+        return outs
+
+    run.keep = (buf, ins, outs)
+    return run
+
+
+def _tune_warm_s(iterations: int = 3) -> float:
+    """Wall time of ``casmm tune --objective tracking --max-iter 3 --no-baseline`` on a warm cache.
+
+    Run twice in fresh processes; the second (every library and the keyed objective cached) is
+    timed. The environment (``CASMM_CACHE_DIR``) is inherited.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "casmm", "tune", "--objective", "tracking", "--max-iter", str(iterations),
+               "--no-baseline", "--quiet", "--out", str(Path(tmp) / "gains.json")]
+        subprocess.run(cmd, check=True, capture_output=True, env=os.environ.copy())
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, env=os.environ.copy())
+        return time.perf_counter() - t0
+
+
+def bench_speed_levers(repeats: int = 5, n_batch: int = 32, log=print, tune: bool = True) -> dict:
+    """The issue-14 speed levers, each against its baseline in the same run (seconds; sims/s).
+
+    Robust controller, condition 1, task plant, 12,000 RK4 steps, compiled backend:
+
+    * ``code_s``: the compiled horizon through ``Function.buffer`` on preallocated inputs
+      (every input already one column per step): the generated code's own time;
+    * ``run_before_s``: the former ``ClosedLoop.run`` path: the compiled horizon called with
+      the 62 runtime inputs as columns (CasADi expands them to 12,000) and its outputs converted;
+    * ``run_s``: ``ClosedLoop.run("compiled")`` now (inputs repeated inside the Function, buffer call);
+    * ``build_s`` / ``build_before_s``: ``ClosedLoop`` construction / plus the 12,000-step mapaccum
+      that construction used to build;
+    * batch sims/s: serial ``run`` + ``compute_metrics``, the full-trajectory horizon mapped with
+      ``map("thread", 2)``, :class:`~casmm.loop.BatchSimulator` (metrics inside, threads 1 and 2);
+    * baselines of one simulation: the Python loop over the step Function, ``scipy.integrate.solve_ivp``
+      (RK45, default tolerances) on the compiled continuous right-hand side, bare MuJoCo
+      (``mj_step`` 12,000 times on the rolling scene, torques held at zero);
+    * ``tune_warm_s``: ``casmm tune`` (tracking, 3 iterations, no baseline) on a warm cache.
+    """
+    import mujoco
+    from scipy.integrate import solve_ivp
+
+    from casmm.compiled import compile_function
+    from casmm.control import RobustController
+    from casmm.engine.scene import rolling_scene_mjcf
+    from casmm.loop import BatchSimulator, ClosedLoop, OUTPUTS, compute_metrics, first_divergence
+    from casmm.params import RobotParams
+    from casmm.scenario import Scenario
+
+    sc = Scenario.paper(1)
+    t0 = time.perf_counter()
+    loop = ClosedLoop(RobustController(), sc)
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    loop.horizon  # noqa: B018 - what construction used to include
+    out = {"build_s": build, "build_before_s": build + time.perf_counter() - t0, "steps": sc.n_steps,
+           "n_batch": n_batch}
+    inp = loop.inputs()
+    args = (inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    H = loop.horizon_function("compiled")
+    n = sc.n_steps
+    code = _buffer_call(H, [inp["x0"], inp["t"], *[np.repeat(np.reshape(a, (-1, 1)), n, 1) for a in args]])
+
+    def run_before():
+        res = H(inp["x0"], inp["t"], *args)
+        X = np.asarray(res[0]).T
+        data = {name: np.asarray(v).T for (name, _), v in zip(OUTPUTS, res[1:])}
+        first_divergence(X)
+        return data
+
+    log("  one simulation: generated code, former and current ClosedLoop.run ...")
+    loop.run("compiled")
+    run_before()
+    # interleaved, so a load change on the shared machine hits all three alike
+    ts = {"code_s": [], "run_before_s": [], "run_s": []}
+    for _ in range(max(3, repeats * 2)):
+        for key, fn in (("code_s", code), ("run_before_s", run_before), ("run_s", lambda: loop.run("compiled"))):
+            t1 = time.perf_counter()
+            fn()
+            ts[key].append(time.perf_counter() - t1)
+    out.update({k: statistics.median(v) for k, v in ts.items()})
+
+    log("  baselines: Python loop, solve_ivp on the compiled rhs, bare MuJoCo ...")
+    step_args = (inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+
+    def python_loop():
+        x = inp["x0"]
+        for t in inp["t"].ravel():
+            x = loop.step(x, t, *step_args)[0]
+        return x
+
+    out["python_loop_s"] = _median_time(python_loop, 1)
+    x_s, t_s, a_s, c_s, xd = loop._rhs_sx
+    import casadi as ca
+
+    rhs = compile_function(ca.Function("casmm_rhs_x", [x_s, t_s, *a_s, c_s], [xd]))
+    tr = sc.trajectory
+
+    def ivp():
+        x = np.asarray(inp["x0"], dtype=float)
+        nfev = 0
+        for (ta, tb), c in (((0.0, tr.T1), 0.0), ((tr.T1, tr.T2), 1.0), ((tr.T2, tr.T3), 0.0)):
+            sol = solve_ivp(lambda t, y: np.asarray(rhs(y, t, *step_args, c)).ravel(), (ta, tb), x, method="RK45")
+            x, nfev = sol.y[:, -1], nfev + sol.nfev
+        return nfev
+
+    t1 = time.perf_counter()
+    out["ivp_nfev"] = ivp()
+    out["ivp_s"] = time.perf_counter() - t1
+    m = mujoco.MjModel.from_xml_string(rolling_scene_mjcf(RobotParams.paper(), timestep=sc.dt))
+    d = mujoco.MjData(m)
+
+    def bare_mujoco():
+        mujoco.mj_resetData(m, d)
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+
+    out["mujoco_s"] = _median_time(bare_mujoco, max(1, repeats // 2))
+
+    log(f"  batch: serial runs, the mapped full horizon, BatchSimulator ({n_batch} runs) ...")
+    scales = np.c_[np.linspace(0.0, 8.0, n_batch), np.linspace(0.0, 8.0, n_batch)]
+    n_serial = min(n_batch, 8)
+    t1 = time.perf_counter()
+    for i in range(n_serial):
+        compute_metrics(loop.run("compiled", scales=scales[i]))
+    out["serial_sims_s"] = n_serial / (time.perf_counter() - t1)
+    Hb = compile_function(loop.horizon_broadcast)
+    n_map = min(n_batch, 8)  # every run's 12,000 x 143 outputs are kept: 14 MB each
+    Hm = Hb.map(n_map, "thread", 2)
+    sc_m = scales[:n_map].T
+    cols = [np.repeat(np.reshape(a, (-1, 1)), n_map, 1) for a in (inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"])]
+    Hm(cols[0], np.tile(inp["t"], n_map), cols[1], cols[2], cols[3], sc_m)
+    t1 = time.perf_counter()
+    Hm(cols[0], np.tile(inp["t"], n_map), cols[1], cols[2], cols[3], sc_m)
+    out["map_thread2_sims_s"] = n_map / (time.perf_counter() - t1)
+    for threads in (1, 2):
+        bs = BatchSimulator(loop, threads=threads)
+        bs.run(scales=scales[:2])
+        rates, cpu = [], []
+        for _ in range(max(1, repeats // 2)):
+            t1, c1 = time.perf_counter(), time.process_time()
+            bs.run(scales=scales)
+            rates.append(n_batch / (time.perf_counter() - t1))
+            cpu.append((time.process_time() - c1) / n_batch)  # CPU seconds per run, all threads
+        out[f"batch_threads{threads}_sims_s"] = statistics.median(rates)
+        out[f"batch_threads{threads}_cpu_per_run_s"] = statistics.median(cpu)
+    out["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    out["cpus"] = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if tune:
+        log("  casmm tune, warm cache, 3 iterations ...")
+        out["tune_warm_s"] = _tune_warm_s(3)
+    return out
+
+
+def speed_lever_lines(r: dict) -> list[str]:
+    """The Markdown section of :func:`bench_speed_levers`' numbers (ratios computed here)."""
+    run = r["run_s"]
+    lines = ["## Speed levers (issue 14)", "",
+             "Robust controller, condition 1, task plant, 12,000 RK4 steps, compiled (gcc -O1) unless said. "
+             "Measured in one run, interleaved where compared (simulated wall times on a shared 2-core machine).", "",
+             "| measurement | before | now | ratio |", "|---|---|---|---|",
+             f"| one simulation end to end / the generated code's own time ({r['code_s'] * 1e3:.1f} ms) | "
+             f"{r['run_before_s'] / r['code_s']:.2f}× ({r['run_before_s'] * 1e3:.1f} ms) | "
+             f"{run / r['code_s']:.2f}× ({run * 1e3:.1f} ms) | target ≤ 1.3× |",
+             f"| ClosedLoop construction | {r['build_before_s']:.2f} s | {r['build_s']:.2f} s | "
+             f"×{r['build_before_s'] / r['build_s']:.1f} faster |"]
+    if "tune_warm_s" in r:
+        lines.append(f"| `casmm tune` warm, tracking, 3 iterations, no baseline | 14 s (issue 14, another run) | "
+                     f"{r['tune_warm_s']:.1f} s | target ≤ 6 s |")
+    lines += ["", f"Batched runs ({r['n_batch']} runs of 12 s, disturbance scales 0 .. 8):", "",
+              "| how | simulations per second | vs serial |", "|---|---|---|"]
+    ser = r["serial_sims_s"]
+    for name, key in (("serial `ClosedLoop.run` + `compute_metrics`", "serial_sims_s"),
+                      ("full-trajectory horizon mapped, `map('thread', 2)` (8 runs)", "map_thread2_sims_s"),
+                      ("`BatchSimulator` (default flags), metrics inside, 1 thread", "batch_threads1_sims_s"),
+                      ("`BatchSimulator` (default flags), metrics inside, 2 threads", "batch_threads2_sims_s")):
+        lines.append(f"| {name} | {r[key]:.1f} | ×{r[key] / ser:.2f} |")
+    if "batch_threads2_cpu_per_run_s" in r:
+        cpu = r["batch_threads2_cpu_per_run_s"]
+        lines += ["", f"`BatchSimulator` costs {cpu * 1e3:.1f} ms of CPU per run (process CPU time, all threads), "
+                  f"i.e. {1 / cpu:.0f} runs per CPU-second and at most {r['cpus'] / cpu:.0f} sims/s on this "
+                  f"machine's {r['cpus']} CPUs if nothing else runs; the wall-clock rates above were measured at a "
+                  f"load average of {r['load_average']:.1f} (the machine is shared), which is why 2 threads may "
+                  "not beat 1."]
+    lines += ["", "One simulation against other ways to simulate the same 12 s (ratio = their time / "
+              "`ClosedLoop.run`):", "", "| baseline | wall time | ratio | target |", "|---|---|---|---|",
+              f"| Python loop over the step Function | {r['python_loop_s']:.2f} s | "
+              f"×{r['python_loop_s'] / run:.1f} | ≥ 50× |",
+              f"| scipy `solve_ivp` (RK45, default tolerances, {r['ivp_nfev']} rhs calls) on the compiled rhs | "
+              f"{r['ivp_s']:.2f} s | ×{r['ivp_s'] / run:.1f} | ≥ 10× |",
+              f"| bare MuJoCo, `mj_step` × 12,000 on the rolling scene (Python loop) | {r['mujoco_s'] * 1e3:.1f} ms | "
+              f"×{r['mujoco_s'] / run:.2f} | ≥ 2.5× |",
+              f"| one run inside `BatchSimulator` (2 threads: 1 / sims per s) | "
+              f"{1e3 / r['batch_threads2_sims_s']:.1f} ms | "
+              f"×{r['python_loop_s'] * r['batch_threads2_sims_s']:.1f} (Python loop), "
+              f"×{r['mujoco_s'] * r['batch_threads2_sims_s']:.2f} (MuJoCo) | |"]
+    return lines
+
+
 def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
     """Run the benchmarks and write ``benchmarks.md`` (merging sections other studies wrote)."""
     out_dir = Path(out_dir)
@@ -145,6 +365,7 @@ def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
         lines += [f"| generated C (gcc -O1), value + exact gradient; compile {g['compile_s']:.1f} s (cached) | "
                   f"{g['compiled_s'] * 1e3:.0f} ms | ×{g['vm_s'] / g['compiled_s']:.1f} |", "",
                   f"Compiled and VM outputs agree to {g['max_rel_diff']:.1e} (max relative difference)."]
+    lines += [""] + speed_lever_lines(bench_speed_levers(repeats, log=log))
     for extra in ("benchmarks_export.md", "benchmarks_engine.md"):
         p = out_dir / extra
         if p.exists():

@@ -12,21 +12,52 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from casmm.compiled import compile_function
+from casmm.compiled import compile_keyed
 from casmm.control.gains import GAIN_LAYOUT, Gains
 from casmm.control.null_space import NullSpaceController
 from casmm.errors import ConfigError
 from casmm.loop import OUTPUTS
+from casmm.store import digest, source_digest
 from casmm.theory.runs import closed_loop
 from casmm.theory.synthesis.problem import (LOG_BOUNDS, SEARCH_METRICS, RobotProblem, TuneResult, gains_from_log,
                                             gains_to_log)
 
-__all__ = ["tracking_objective", "tune_tracking", "TimeBudget", "gain_entry_names"]
+__all__ = ["tracking_objective", "tracking_metrics", "smooth_peak", "tune_tracking", "TimeBudget", "gain_entry_names"]
+
+def tracking_metrics(o: dict, N: int, dt: float, smooth: float = 1e-3):
+    """The search metrics of a horizon's signals ``o`` (``X_d, X_T, lambda_d, lambda_h, tau, nu``: one
+    column per sample, as symbols): the definitions of :func:`tracking_objective`, shared with the
+    sampled-loop objective (:mod:`casmm.theory.synthesis.sampled`). The smooth peak torque is
+    :func:`smooth_peak`.
+
+    Returns
+    -------
+    dict
+        ``{metric: expression}`` for :data:`SEARCH_METRICS`.
+    """
+    err = o["X_d"] - o["X_T"]
+    rm = ca.sqrt(ca.sum2(err ** 2) / N + 1e-30)                      # X_T order (y, z, x)
+    ef = o["lambda_d"] - o["lambda_h"]
+    met = {"rmse_x": rm[2], "rmse_y": rm[0], "rmse_z": rm[1], "rmse_f": ca.sqrt(ca.sum2(ef ** 2) / N + 1e-30)}
+    dtau = o["tau"][:, 1:] - o["tau"][:, :-1]
+    met["tv"] = ca.sum1(ca.sum2(ca.sqrt(dtau ** 2 + smooth ** 2) - smooth))
+    met["tec"] = ca.sum1(ca.sum2(ca.sqrt((o["tau"] * o["nu"]) ** 2 + smooth ** 2) - smooth)) * dt
+    return met
+
+
+def smooth_peak(tau, smooth: float = 1e-3, temperature: float = 1.0):
+    """Log-sum-exp over all entries of ``sqrt(tau^2 + smooth^2)`` with ``temperature``: an upper
+    bound of ``max |tau|`` within ``temperature * log(tau.numel())``, differentiable."""
+    at = ca.sqrt(tau ** 2 + smooth ** 2)
+    amax = ca.mmax(at)
+    return amax + temperature * ca.log(ca.sum1(ca.sum2(ca.exp((at - amax) / temperature))))
+
 
 def tracking_objective(loop, weights: dict | None = None, reference: dict | None = None, n_steps: int | None = None,
                        smooth: float = 1e-3, temperature: float = 1.0) -> ca.Function:
@@ -57,17 +88,9 @@ def tracking_objective(loop, weights: dict | None = None, reference: dict | None
     g = ca.exp(th) if n_th == loop.controller.n_g else ca.vertcat(ca.exp(th), ca.DM(inp["g"][n_th:]))
     res = F(inp["x0"], inp["t"][:, :N], ca.repmat(g, 1, N), inp["p_ctrl"], inp["p_plant"], inp["scales"])
     o = dict(zip(["x_next"] + [n for n, _ in OUTPUTS], res))
-    err = o["X_d"] - o["X_T"]
-    rm = ca.sqrt(ca.sum2(err ** 2) / N + 1e-30)                      # X_T order (y, z, x)
-    ef = o["lambda_d"] - o["lambda_h"]
-    met = {"rmse_x": rm[2], "rmse_y": rm[0], "rmse_z": rm[1], "rmse_f": ca.sqrt(ca.sum2(ef ** 2) / N + 1e-30)}
-    dtau = o["tau"][:, 1:] - o["tau"][:, :-1]
-    met["tv"] = ca.sum1(ca.sum2(ca.sqrt(dtau ** 2 + smooth ** 2) - smooth))
-    met["tec"] = ca.sum1(ca.sum2(ca.sqrt((o["tau"] * o["nu"]) ** 2 + smooth ** 2) - smooth)) * sc.dt
+    met = tracking_metrics(o, N, sc.dt, smooth)
     J = sum(weights[m] * met[m] / reference[m] for m in SEARCH_METRICS if weights[m])
-    at = ca.sqrt(o["tau"] ** 2 + smooth ** 2)
-    amax = ca.mmax(at)
-    smax = amax + temperature * ca.log(ca.sum1(ca.sum2(ca.exp((at - amax) / temperature))))
+    smax = smooth_peak(o["tau"], smooth, temperature)
     return ca.Function("tracking_objective", [th], [J, ca.gradient(J, th), smax, ca.gradient(smax, th),
                                                     ca.vertcat(*[met[m] for m in SEARCH_METRICS])],
                        ["theta"], ["J", "dJ", "smax", "dsmax", "metrics"])
@@ -108,12 +131,33 @@ def _scenario_objectives(problem, weights, refs, method, say) -> list:
     and the search is SLSQP (IPOPT differentiates the objective symbolically again, so it keeps the
     VM Functions)."""
     loop = getattr(problem, "loop", lambda sc: closed_loop(sc, problem.options))  # the problem's loop (null space)
-    funs = [tracking_objective(loop(sc), weights, refs[sc.name]) for sc in problem.scenarios]
     if getattr(problem, "backend", "vm") == "compiled" and method == "slsqp":
         # value and gradient in one generated-C call (the reverse sweep stays a loop in C)
         say("compiling the tracking objective and its gradient (cached on disk afterwards)")
-        funs = [compile_function(f, with_derivatives=False) for f in funs]
-    return funs
+        return [_compiled_objective(loop(sc), weights, refs[sc.name]) for sc in problem.scenarios]
+    return [tracking_objective(loop(sc), weights, refs[sc.name]) for sc in problem.scenarios]
+
+
+#: The casmm package folder, whose source digest is part of the compiled objective's key.
+_PACKAGE = Path(__file__).resolve().parents[2]
+
+
+def _compiled_objective(loop, weights, reference, n_steps=None, smooth: float = 1e-3, temperature: float = 1.0):
+    """:func:`tracking_objective` as generated C, cached under a cheap key (:func:`casmm.compiled.compile_keyed`).
+
+    Building the objective (reverse-mode AD through the 12,000-step mapaccum) costs seconds; the
+    generated C's own hash is known only after that. The key instead covers what the Function
+    depends on: the step's C source (``loop.step_key``: controller, plant, scenario, options),
+    the horizon length, every numeric input baked into it (``loop.inputs()``), the weights, the
+    reference metrics, ``smooth``, ``temperature`` and the digest of casmm's source (the code
+    that assembles the objective), so a cache hit skips the symbolic build entirely.
+    """
+    inp = loop.inputs()
+    key = digest("tracking_objective-1", source_digest(_PACKAGE, ["."]), loop.step_key,
+                 loop.scenario.n_steps if n_steps is None else int(n_steps), weights, reference, float(smooth),
+                 float(temperature), *(np.asarray(inp[k], dtype=float) for k in sorted(inp)))
+    return compile_keyed(key, lambda: tracking_objective(loop, weights, reference, n_steps, smooth, temperature),
+                         name="tracking_objective")
 
 
 class _MeanObjective:

@@ -1,0 +1,380 @@
+"""Batched closed-loop runs: N simulations of one structure in one call of one mapped Function.
+
+A :class:`BatchSimulator` takes a :class:`~casmm.loop.continuous.ClosedLoop` (controller,
+scenario, :class:`~casmm.loop.continuous.SimOptions`) and evaluates N runs that differ only in
+runtime inputs — gains ``g``, the controller's nominal parameters ``p_ctrl``, the plant's base
+parameters ``p_plant``, the disturbance scales and the closed-loop initial state ``x0`` — in one
+call of one CasADi Function mapped over the runs with ``Function.map(N, "thread", threads)``.
+
+One run is the Function ``casmm_run(x0, g, p_ctrl, p_plant, scales) -> (metrics, diverged_at)``:
+
+* the runtime inputs are carried in the accumulator of a ``fold`` over the horizon, so each is
+  one column per *run* (never repeated over the 12,000 steps);
+* the step is the loop's own :attr:`ClosedLoop.step` (one source of truth: the same arithmetic
+  as :meth:`ClosedLoop.run`, bit for bit, since ``t_k = k dt`` is formed the same way);
+* the metrics are accumulated as running sums, maxima and first-onset values inside the fold,
+  so nothing of size 12,000 is ever written (metrics-only output);
+* the divergence test is :func:`casmm.loop.integrate.diverged_rows` written in-Function:
+  a state entry that is not ``|x_i| <= DIVERGENCE_LIMIT`` (NaN, inf or exploding).
+
+``casmm_run`` is compiled once per loop structure by :func:`casmm.compiled.compile_keyed`
+(cached on disk under a cheap key; the library does not depend on N) and mapped in CasADi for
+each N.
+
+:data:`METRIC_KEYS` lists what :attr:`BatchResult.metrics` holds: the keys of
+:func:`casmm.loop.metrics.compute_metrics` that a running accumulation can give. Not included:
+``wall_s`` (per call, not per run: :attr:`BatchResult.wall_s`) and ``max_null_speed`` (needs
+``J_jt^+`` per sample; run the index with ``keep`` and use ``compute_metrics``).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from casmm import modes
+from casmm.compiled import compile_keyed
+from casmm.errors import ConfigError
+from casmm.loop.continuous import ClosedLoop
+from casmm.loop.inputs import pack_inputs
+from casmm.loop.integrate import DIVERGENCE_LIMIT
+from casmm.loop.signals import OUTPUTS
+from casmm.params import PARAM_NAMES, RobotParams
+from casmm.store import digest, source_digest
+
+__all__ = ["BatchSimulator", "BatchResult", "METRIC_KEYS", "DEFAULT_FLAGS", "FAST_FLAGS", "batch_run_function"]
+
+#: Metrics :class:`BatchResult` holds per run, named and defined as in
+#: :func:`casmm.loop.metrics.compute_metrics` (equal to round-off).
+METRIC_KEYS: tuple[str, ...] = (
+    "rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "max_force_err",
+    "max_nonholonomic", "max_theta_contact", "max_penetration_free", "onset_gap", "onset_normal_velocity",
+    "contact_start", "n_contact_switches", "min_lambda_contact", "peak_tauL", "peak_tauR", "peak_tau1", "peak_tau2",
+    "peak_tau", "heading_range")
+
+#: The casmm package folder, whose source digest is part of the per-run library's key.
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+#: Compiler flags of the per-run library (docs/simulation.md "Batched runs and speed"; CPU time
+#: per 12 s run, robust controller, min of 10 interleaved calls: -O1 23.5 ms, these 20.5 ms).
+#: ``-fno-semantic-interposition`` lets gcc inline and call the library's exported functions
+#: directly under -fPIC (the largest single gain, ~8 %); ``-march=native`` uses the host's vector
+#: instructions (the cache keys such libraries on the CPU, casmm.compiled); ``-ffp-contract=off``
+#: forbids fused multiply-adds, so every operation rounds as in ClosedLoop.run's -O1 library and
+#: the metrics are those of the single runs up to summation order (tested).
+DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition")
+
+#: ~7 % faster than :data:`DEFAULT_FLAGS` (19.0 ms per run): fused multiply-adds allowed, so the
+#: metrics agree with single runs to round-off only (measured <= 5e-13 relative after 12,000
+#: steps on the paper's conditions), and libraries built on CPUs with and without FMA differ.
+FAST_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fno-semantic-interposition")
+
+# accumulator slots after [x, k, g, p_ctrl, p_plant, scales]: name -> (size, initial value)
+_ACC = (("se_X", 3, 0.0), ("se_f", 1, 0.0), ("tv", 4, 0.0), ("tec", 1, 0.0), ("max_ef", 1, 0.0),
+        ("max_nh", 1, 0.0), ("max_th", 1, 0.0), ("max_pen", 1, 0.0), ("onset_gap", 1, 0.0), ("onset_vn", 1, 0.0),
+        ("cs", 1, np.inf), ("switches", 1, 0.0), ("min_lam", 1, np.inf), ("peak", 4, 0.0),
+        ("hmax", 1, -np.inf), ("hmin", 1, np.inf), ("prev_tau", 4, 0.0), ("prev_c", 1, 0.0), ("div", 1, np.inf))
+
+
+def _split_acc(v, sizes):
+    out, off = {}, 0
+    for name, size in sizes:
+        out[name] = v[off:off + size]
+        off += size
+    return out
+
+
+def _metric_update(a: dict, k, t, x_next, o: dict, n_x: int) -> dict:
+    """The accumulators after one step (``a``: before it; ``o``: the step's outputs at ``t = k dt``)."""
+    first = k == 0
+    c = o["contact"] > 0.5
+    ef = o["lambda_d"] - o["lambda_h"]
+    onset = ca.logic_and(c, ca.logic_or(first, ca.logic_not(a["prev_c"])))
+    new_onset = ca.logic_and(onset, a["cs"] == np.inf)
+    tau = o["tau"]
+    # diverged_rows: non-finite or beyond DIVERGENCE_LIMIT <=> not (|x_i| <= limit); NaN compares false
+    bad = ca.sum1(ca.fabs(x_next) <= DIVERGENCE_LIMIT) < n_x
+    upd = {
+        "se_X": a["se_X"] + (o["X_d"] - o["X_T"]) ** 2,
+        "se_f": a["se_f"] + ef ** 2,
+        "tv": a["tv"] + ca.if_else(first, 0 * tau, ca.fabs(tau - a["prev_tau"])),
+        "tec": a["tec"] + ca.sum1(ca.fabs(tau * o["nu"])),
+        "max_ef": ca.fmax(a["max_ef"], ca.if_else(c, ca.fabs(ef), 0)),
+        "max_nh": ca.fmax(a["max_nh"], ca.fabs(o["nonholonomic"])),
+        "max_th": ca.fmax(a["max_th"], ca.if_else(c, ca.fabs(o["Theta"]), 0)),
+        "max_pen": ca.fmax(a["max_pen"], ca.if_else(c, 0, -o["Theta"])),
+        "onset_gap": ca.if_else(new_onset, o["gap_before"], a["onset_gap"]),
+        "onset_vn": ca.if_else(new_onset, o["vn_before"], a["onset_vn"]),
+        "cs": ca.if_else(new_onset, o["t"], a["cs"]),
+        "switches": a["switches"] + ca.if_else(first, 0, ca.fabs(c - a["prev_c"])),
+        "min_lam": ca.fmin(a["min_lam"], ca.if_else(c, o["lambda_h"], np.inf)),
+        "peak": ca.fmax(a["peak"], ca.fabs(tau)),
+        "hmax": ca.fmax(a["hmax"], o["q"][2]),
+        "hmin": ca.fmin(a["hmin"], o["q"][2]),
+        "prev_tau": tau, "prev_c": c,
+        "div": ca.if_else(ca.logic_and(bad, a["div"] == np.inf), t, a["div"]),
+    }
+    return {name: upd[name] for name, _, _ in _ACC}
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_run_function(loop: ClosedLoop) -> ca.Function:
+    return batch_run_function(loop)
+
+
+def batch_run_function(loop: ClosedLoop) -> ca.Function:
+    """``casmm_run(x0, g, p_ctrl, p_plant, scales) -> (metrics, diverged_at)`` for one run of ``loop``.
+
+    ``metrics`` is the column of :data:`METRIC_KEYS` (raw: the post-processing of
+    :meth:`BatchSimulator.run` turns the "no contact" sentinels into compute_metrics' values);
+    ``diverged_at`` is ``k dt`` of the first state row ``X[k]`` that fails the divergence test,
+    or ``inf``.
+    """
+    sc = loop.scenario
+    n, dt, n_x, n_g = sc.n_steps, sc.dt, loop.n_x, loop.controller.n_g
+    n_p = len(PARAM_NAMES)
+    head = (("x", n_x), ("k", 1), ("g", n_g), ("p_ctrl", n_p), ("p_plant", n_p), ("scales", 2))
+    slots = head + tuple((name, size) for name, size, _ in _ACC)
+    n_acc = sum(s for _, s in slots)
+
+    # the running metrics as one SX Function of (S, k, x_next, this step's outputs): one call per step
+    acc_slots = tuple((name, size) for name, size, _ in _ACC)
+    S = ca.SX.sym("S", sum(size for _, size in acc_slots))
+    ks, xs = ca.SX.sym("k"), ca.SX.sym("x_next", n_x)
+    used = ("t", "tau", "lambda_h", "lambda_d", "X_T", "X_d", "q", "nu", "contact", "Theta", "nonholonomic",
+            "gap_before", "vn_before")
+    sizes = dict(OUTPUTS)
+    os_ = {name: ca.SX.sym(name, sizes[name]) for name in used}
+    update = ca.Function("casmm_run_metrics", [S, ks, xs, *os_.values()],
+                         [ca.vertcat(*[v for v in _metric_update(_split_acc(S, acc_slots), ks, ks * dt, xs, os_,
+                                                                   n_x).values()])],
+                         {"cse": True})
+
+    A = ca.MX.sym("acc", n_acc)
+    a = _split_acc(A, slots)
+    k = a["k"]
+    t = k * dt                     # = numpy's arange(n) * dt, bit for bit (k is an exact integer)
+    res = loop.step(a["x"], t, a["g"], a["p_ctrl"], a["p_plant"], a["scales"])
+    x_next, o = res[0], dict(zip((name for name, _ in OUTPUTS), res[1:]))
+    S_next = update(A[sum(s for _, s in head):], k, x_next, *[o[name] for name in used])
+    acc_step = ca.Function("casmm_run_step", [A], [ca.vertcat(x_next, k + 1, A[n_x + 1:sum(s for _, s in head)],
+                                                              S_next)], ["acc"], ["acc_next"])
+    horizon = acc_step.fold(n)
+
+    x0, g = ca.MX.sym("x0", n_x), ca.MX.sym("g", n_g)
+    pc, pp, scl = ca.MX.sym("p_ctrl", n_p), ca.MX.sym("p_plant", n_p), ca.MX.sym("scales", 2)
+    acc0 = ca.vertcat(x0, 0, g, pc, pp, scl, *[ca.DM.ones(size) * init for _, size, init in _ACC])
+    f = _split_acc(horizon(acc0), slots)
+    se = f["se_X"]  # X_T order (y, z, x), as in compute_metrics
+    m = {"rmse_x": ca.sqrt(se[2] / n), "rmse_y": ca.sqrt(se[0] / n), "rmse_z": ca.sqrt(se[1] / n),
+         "rmse_f": ca.sqrt(f["se_f"] / n), "tec": f["tec"] * dt, "max_force_err": f["max_ef"],
+         "max_nonholonomic": f["max_nh"], "max_theta_contact": f["max_th"], "max_penetration_free": f["max_pen"],
+         "onset_gap": f["onset_gap"], "onset_normal_velocity": f["onset_vn"], "contact_start": f["cs"],
+         "n_contact_switches": f["switches"], "min_lambda_contact": f["min_lam"],
+         "peak_tau": ca.mmax(f["peak"]), "heading_range": f["hmax"] - f["hmin"]}
+    for i, name in enumerate(("tauL", "tauR", "tau1", "tau2")):
+        m[f"tv_{name}"] = f["tv"][i]
+        m[f"peak_{name}"] = f["peak"][i]
+    return ca.Function("casmm_run", [x0, g, pc, pp, scl], [ca.vertcat(*[m[k] for k in METRIC_KEYS]), f["div"]],
+                       ["x0", "g", "p_ctrl", "p_plant", "scales"], ["metrics", "diverged_at"])
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Metrics of N closed-loop runs.
+
+    Attributes
+    ----------
+    n : int
+        Number of runs.
+    metrics : dict of str -> numpy.ndarray (n,)
+        :data:`METRIC_KEYS`; a diverged run's entries are NaN.
+    diverged_at : numpy.ndarray (n,)
+        Time (s) ``k dt`` of the first state row that fails the divergence test
+        (:func:`casmm.loop.integrate.first_divergence`), NaN for a run that stayed bounded.
+    trajectories : dict of int -> SimResult
+        Full trajectories of the indices asked for with ``keep``.
+    wall_s : float
+        Wall time of the mapped call (all N runs).
+    """
+
+    n: int
+    metrics: dict
+    diverged_at: np.ndarray
+    trajectories: dict = field(default_factory=dict)
+    wall_s: float = float("nan")
+
+    @property
+    def ok(self) -> np.ndarray:
+        """(n,) bool: runs that did not diverge."""
+        return np.isnan(self.diverged_at)
+
+
+def _is_record_sequence(value, record_type) -> bool:
+    return isinstance(value, (list, tuple)) and len(value) > 0 and all(isinstance(v, record_type) for v in value)
+
+
+class BatchSimulator:
+    """N closed loops of one structure (controller, scenario, SimOptions) in one call of one mapped Function.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The structure; its gains, nominal parameters, scenario scales and initial state are the
+        defaults of every run.
+    backend : {"compiled", "vm"}
+        ``compiled``: the per-run Function as generated C (:func:`casmm.compiled.compile_keyed`,
+        cached on disk), ``vm``: the CasADi virtual machine.
+    threads : int, optional
+        Threads of ``Function.map(N, "thread", threads)``; default the CPUs this process may use.
+    flags : tuple of str
+        Compiler flags of the per-run library (:func:`casmm.compiled.compile_keyed`):
+        :data:`DEFAULT_FLAGS` (the single runs' numbers) or e.g. :data:`FAST_FLAGS`.
+    """
+
+    def __init__(self, loop: ClosedLoop, *, backend: str = "compiled", threads: int | None = None,
+                 flags: tuple[str, ...] = DEFAULT_FLAGS):
+        if not isinstance(loop, ClosedLoop):
+            raise ConfigError(f"loop: expected a ClosedLoop, got {type(loop).__name__}")
+        modes.check_mode("backend", backend, modes.BACKENDS)
+        if threads is None:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if not (isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1):
+            raise ConfigError(f"threads: expected an integer >= 1 or None, got {threads!r}")
+        self.loop, self.backend, self.threads, self.flags = loop, backend, int(threads), tuple(flags)
+        self._maps: dict[int, ca.Function] = {}
+
+    @functools.cached_property
+    def run_function(self) -> ca.Function:
+        """The per-run Function (:func:`batch_run_function`) for this backend.
+
+        Compiled: keyed on the step's C source, the horizon length and the digest of casmm's
+        source (:func:`casmm.compiled.compile_keyed`), so a cache hit (e.g. in a fresh sweep
+        worker) skips building the 12,000-step fold (~0.8 s).
+        """
+        if self.backend != "compiled":
+            return _cached_run_function(self.loop)
+        key = digest("casmm_run-1", source_digest(_PACKAGE, ["."]), self.loop.step_key, self.loop.scenario.n_steps)
+        return compile_keyed(key, lambda: _cached_run_function(self.loop), name="casmm_run", flags=self.flags)
+
+    def _mapped(self, n: int) -> ca.Function:
+        if n not in self._maps:
+            f = self.run_function
+            self._maps[n] = f if n == 1 else f.map(n, "thread", min(self.threads, n))
+        return self._maps[n]
+
+    # ------------------------------------------------------------------ inputs
+    def _rows(self, name, value, size, record_type, to_vector, default):
+        """``value`` as an (m, size) float array, m = 1 for one value (broadcast) or the number of runs."""
+        if value is None:
+            return np.asarray(default, dtype=float).reshape(1, size)
+        if isinstance(value, record_type):
+            return to_vector(value).reshape(1, size)
+        if _is_record_sequence(value, record_type):
+            return np.stack([to_vector(v) for v in value])
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            kinds = record_type if isinstance(record_type, tuple) else (record_type,)
+            kind = " or ".join(k.__name__ for k in kinds if k is not type(None)) or f"vector of {size}"
+            raise ConfigError(f"{name}: expected a {kind}, a sequence of them or an (N, {size}) array, "
+                              f"got {type(value).__name__}") from None
+        if arr.ndim == 1 and arr.size == size:
+            arr = arr.reshape(1, size)
+        if arr.ndim != 2 or arr.shape[1] != size or arr.shape[0] == 0:
+            raise ConfigError(f"{name}: expected ({size},) or (N, {size}) values, got shape {arr.shape}")
+        return arr
+
+    def inputs(self, gains=None, params_ctrl=None, params_plant=None, scales=None, x0=None) -> dict:
+        """The per-run inputs as ``name -> (size, N)`` arrays (columns: runs) and ``n``.
+
+        Raises
+        ------
+        ConfigError
+            A value of the wrong type or shape, or two inputs with different numbers of runs (> 1).
+        """
+        loop = self.loop
+        ctrl, n_p = loop.controller, len(PARAM_NAMES)
+        gtype = type(ctrl.gains)
+        base = getattr(ctrl, "base", None)
+        gtypes = (gtype,) if base is None else (gtype, type(base.gains))
+
+        def gvec(rec):
+            return pack_inputs(ctrl, loop.scenario, loop.params, gains=rec)["g"]
+
+        default = pack_inputs(ctrl, loop.scenario, loop.params)
+        rows = {
+            "x0": self._rows("x0", x0, loop.n_x, type(None), None, loop.initial_state()),
+            "g": self._rows("gains", gains, ctrl.n_g, gtypes, gvec, default["g"]),
+            "p_ctrl": self._rows("params_ctrl", params_ctrl, n_p, RobotParams, RobotParams.vector, default["p_ctrl"]),
+            "p_plant": self._rows("params_plant", params_plant, n_p, RobotParams, RobotParams.vector,
+                                  default["p_plant"]),
+            "scales": self._rows("scales", scales, 2, type(None), None, default["scales"]),
+        }
+        counts = {k: v.shape[0] for k, v in rows.items()}
+        n = max(counts.values())
+        bad = {k: m for k, m in counts.items() if m not in (1, n)}
+        if bad:
+            raise ConfigError(f"batch inputs: every input must hold one value or N = {n} values; got "
+                              + ", ".join(f"{k}: {m}" for k, m in bad.items()))
+        for k, v in rows.items():
+            if not np.isfinite(v).all():
+                raise ConfigError(f"{k}: expected finite numbers")
+        # one column per run (a broadcast value is repeated N times, not 12,000 times)
+        return {"n": n, **{k: np.ascontiguousarray(np.broadcast_to(v, (n, v.shape[1])).T) for k, v in rows.items()}}
+
+    # ------------------------------------------------------------------ running
+    def run(self, gains=None, params_ctrl=None, params_plant=None, scales=None, x0=None, *,
+            keep: Sequence[int] = ()) -> BatchResult:
+        """Simulate N runs and return their metrics (and the trajectories of ``keep``).
+
+        Parameters
+        ----------
+        gains : Gains, sequence of Gains or array (N, n_g), optional
+        params_ctrl, params_plant : RobotParams, sequence of RobotParams or array (N, 25), optional
+        scales : array (2,) or (N, 2), optional
+            ``(ext_scale, unc_scale)`` of the scenario's disturbance.
+        x0 : array (n_x,) or (N, n_x), optional
+            Closed-loop initial states ``[plant state, controller state, measured force, contact]``.
+        keep : sequence of int
+            Run indices whose full trajectories are returned as :class:`SimResult`
+            (re-simulated with :meth:`ClosedLoop.simulate_inputs`, same arithmetic).
+
+        Each input is None (the loop's default for all runs), one value (broadcast to all) or
+        N values; N is the longest given.
+        """
+        inp = self.inputs(gains, params_ctrl, params_plant, scales, x0)
+        n = inp["n"]
+        keep = list(keep)
+        for i in keep:
+            if not (isinstance(i, (int, np.integer)) and 0 <= i < n):
+                raise ConfigError(f"keep: expected run indices in [0, {n}), got {i!r}")
+        F = self._mapped(n)
+        t0 = time.perf_counter()
+        M, D = F(inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+        wall = time.perf_counter() - t0
+        M = np.asarray(M, dtype=float).reshape(len(METRIC_KEYS), n)
+        D = np.asarray(D, dtype=float).reshape(n)
+        metrics = dict(zip(METRIC_KEYS, M.copy()))
+        # compute_metrics' values where there was no contact (the accumulators hold sentinels)
+        no_onset = ~np.isfinite(metrics["contact_start"])
+        for key in ("contact_start", "onset_gap", "onset_normal_velocity"):
+            metrics[key][no_onset] = np.nan
+        ml = metrics["min_lambda_contact"]
+        ml[np.isposinf(ml)] = 0.0
+        diverged = np.isfinite(D)
+        for v in metrics.values():
+            v[diverged] = np.nan
+        diverged_at = np.where(diverged, D, np.nan)
+        traj = {}
+        for i in keep:
+            traj[int(i)] = self.loop.simulate_inputs(
+                {k: inp[k][:, i] for k in ("x0", "g", "p_ctrl", "p_plant", "scales")}, self.backend, check=False)
+        return BatchResult(n=n, metrics=metrics, diverged_at=diverged_at, trajectories=traj, wall_s=wall)
