@@ -23,6 +23,7 @@ import sys
 
 from casmm.commands import (
     bench,
+    check_certificate,
     engine,
     export,
     report,
@@ -50,6 +51,7 @@ __all__ = [
     "EXIT_OK",
     "CliError",
     "build_parser",
+    "command_name",
     "exit_status",
     "main",
     "out_dir",
@@ -58,7 +60,7 @@ __all__ = [
 ]
 
 #: The sub-command modules, in the order of ``casmm --help``.
-COMMANDS = (report, reproduce, simulate, engine, export, verify, tune, bench)
+COMMANDS = (report, reproduce, simulate, engine, export, verify, check_certificate, tune, bench)
 
 #: Exception type -> exit status, most specific first (the first match wins). FloatingPointError
 #: covers DivergenceError (a CasmmError too, hence before it) and NumPy's errstate errors.
@@ -83,6 +85,11 @@ def exit_status(exc: BaseException) -> int:
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit status 2, like every other user error
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message.splitlines()[0] if message else 'bad usage'}\n")
+
+
+def command_name(module) -> str:
+    """The sub-command a module of :data:`COMMANDS` registers (``check_certificate`` -> ``check-certificate``)."""
+    return module.__name__.rsplit(".", 1)[1].replace("_", "-")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -124,10 +124,11 @@ def test_module_entry_point():
 
 
 def test_commands_are_listed_in_help_order():
-    from casmm.cli import COMMANDS, build_parser
+    from casmm.cli import COMMANDS, build_parser, command_name
 
-    names = [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
-    assert names == ["report", "reproduce", "simulate", "engine", "export", "verify", "tune", "bench"]
+    names = [command_name(m) for m in COMMANDS]
+    assert names == ["report", "reproduce", "simulate", "engine", "export", "verify", "check-certificate", "tune",
+                     "bench"]
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == names
 

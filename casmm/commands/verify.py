@@ -12,6 +12,7 @@ from casmm.commands._common import (
     gains_from_option,
     print_json,
     progress_printer,
+    real,
     whole,
 )
 from casmm.errors import CliError
@@ -65,6 +66,47 @@ def _summary(out: dict) -> str:
     return "\n".join(lines)
 
 
+def parse_window(text: str | None, T3: float):
+    """``--proof-window T0,T1`` -> (T0, T1) inside ``[0, T3]`` (None: the whole horizon)."""
+    if text is None:
+        return (0.0, float(T3))
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError as e:
+        raise CliError(f"--proof-window: expected 'T0,T1' (seconds), got {text!r}") from e
+    if not 0 <= lo < hi <= T3:
+        raise CliError(f"--proof-window: expected 0 <= T0 < T1 <= T3 = {T3}, got {text!r}")
+    return (lo, hi)
+
+
+def write_proved_certificate(args, gains, scenario, progress) -> dict:
+    """Prove the ``--certificate-name`` certificate rigorously (ball arithmetic + exact checks) on the
+    region of the gains' run and write its file (``--certificate-out``); the summary for the report."""
+    from casmm.loop import SimOptions
+    from casmm.theory.region import ConfigurationRegion
+    from casmm.theory.rigorous.certificate import (
+        certificate_document,
+        prove_certificate,
+        write_certificate,
+    )
+    from casmm.theory.runs import run_for_region
+
+    window = parse_window(args.proof_window, scenario.trajectory.T3)
+    run, _ = run_for_region(gains, scenario, SimOptions(substeps=args.substeps))
+    if args.proof_tube is None:
+        region, tube2 = ConfigurationRegion.from_result(run, scenario=scenario), None
+    else:
+        region, tube2 = ConfigurationRegion.from_result(run, scenario=scenario, delta=args.proof_tube), args.proof_tube
+    if progress:
+        progress(f"proving {args.certificate_name} rigorously on t in {window} ({args.proof_budget} boxes per constant)")
+    cert = prove_certificate(gains, args.certificate_name, scenario, region, t_range=window, budget=args.proof_budget,
+                             theta2_tube=tube2)
+    doc = certificate_document(cert, gains, args.scenario, region, window, args.proof_budget)
+    write_certificate(args.certificate_out, doc)
+    return {"file": str(args.certificate_out), "name": cert.name, "valid": cert.valid, "rigorous": cert.rigorous,
+            "failed": cert.failed, "eps3": cert.eps3, "t_range": list(window)}
+
+
 def check_samples(n: int) -> None:
     """Refuse ``--samples`` outside ``[100, MAX_SAMPLES]`` with the time estimate, before any work."""
     if n < 100:
@@ -89,6 +131,8 @@ def _run(args) -> int:
     out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
                  seed=args.seed, options=SimOptions(substeps=args.substeps), progress=progress)
     out["gains_provenance"] = prov
+    if args.certificate_out:
+        out["proved_certificate"] = write_proved_certificate(args, gains, scenario, progress)
     valid = [name for name, c in out["certificates"].items() if c.get("valid")]
     out["valid_certificates"] = valid
     if args.json:
@@ -97,6 +141,10 @@ def _run(args) -> int:
         print_json(out, "casmm-verify-1", indent=1)
     else:
         print(_summary(out))
+        pcert = out.get("proved_certificate")
+        if pcert:
+            print(f"proved certificate {pcert['name']} (t in {pcert['t_range']}): rigorous={pcert['rigorous']} "
+                  f"eps3={pcert['eps3']} -> {pcert['file']}" + "".join(f"\n  failed: {f}" for f in pcert["failed"]))
     if args.require_valid and not valid:
         print(f"casmm verify: no certificate of {', '.join(certs)} is valid for these gains (--require-valid)",
               file=sys.stderr)
@@ -122,5 +170,17 @@ def add_parser(sub) -> None:
                    help="exit with status 4 when no certificate asked for is valid (for CI gates)")
     p.add_argument("--json", action="store_true", help="print the report as JSON (schema casmm-verify-1)")
     p.add_argument("--curves", action="store_true", help="with --json: include the bound curves")
+    p.add_argument("--certificate-out", default=None, metavar="FILE",
+                   help="prove --certificate-name rigorously (ball arithmetic, exact rational checks) and write "
+                        "the certificate file (check it with casmm check-certificate FILE)")
+    p.add_argument("--certificate-name", default="analytic", choices=["analytic"],
+                   help="certificate of --certificate-out (sdp needs a solver witness: Python API)")
+    p.add_argument("--proof-budget", type=whole(1, 1_000_000), default=200,
+                   help="branch-and-bound boxes per proved constant (default 200)")
+    p.add_argument("--proof-window", default=None, metavar="T0,T1",
+                   help="time window of the proof (default the whole horizon [0, T3])")
+    p.add_argument("--proof-tube", type=real(0, 1), default=None, metavar="RAD",
+                   help="region-restricted proof: a tube of this half-width (rad) on theta, theta_1 and theta_2 "
+                        "around the run (default: the verify region, delta 0.1 rad, theta_2 over its range)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_run)

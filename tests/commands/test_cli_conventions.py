@@ -129,9 +129,9 @@ def test_tune_choices_are_the_theory_registries():
 
 
 def test_every_command_has_json():
-    from casmm.cli import COMMANDS
+    from casmm.cli import COMMANDS, command_name
     from tests.reliability.test_fuzz_cli import _subparser
 
     for mod in COMMANDS:
-        name = mod.__name__.rsplit(".", 1)[1]
+        name = command_name(mod)
         assert "--json" in _subparser(name)._option_string_actions, name

@@ -29,7 +29,7 @@ hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the test
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from casmm.cli import COMMANDS, build_parser, main
+from casmm.cli import COMMANDS, build_parser, command_name, main
 
 MAX_EXAMPLES = int(os.environ.get("CASMM_FUZZ_EXAMPLES", "80"))
 #: per example: a parse plus the checks take milliseconds (the first call of a command imports its
@@ -37,7 +37,7 @@ MAX_EXAMPLES = int(os.environ.get("CASMM_FUZZ_EXAMPLES", "80"))
 HANG_S = 5.0
 SETTINGS = settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-COMMAND_NAMES = [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+COMMAND_NAMES = [command_name(m) for m in COMMANDS]
 
 #: command -> Counter of outcomes (inputs, exit statuses, valid = reached the work, traceback, hang)
 COUNTS: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)

@@ -1,0 +1,52 @@
+"""Proved bounds: ball and affine arithmetic on casmm's SX graphs, exact rational checks, certificate files.
+
+``intervals``   arb-ball evaluation of SX Functions, mean-value form, branch-and-bound
+``affine``      affine arithmetic (first-order forms with a rigorous remainder) on the same graphs
+``exact``       exact rational LDL^T (positive definiteness), rigorous eigenvalue bounds of ball matrices
+``constants``   proved upper bounds of rho(s), N_d, lambda2 and a proved lower bound of lambda1 on the region
+``certificate`` the rigorous analytic / sdp checks, the certificate file and its independent checker
+(docs/theory.md, section 10).
+"""
+
+from casmm.theory.rigorous.affine import AffineFunction
+from casmm.theory.rigorous.certificate import (
+    RIGOROUS_NAMES,
+    RigorousCertificate,
+    check_certificate,
+    prove_certificate,
+    prove_certificate_for_gains,
+    read_certificate,
+    write_certificate,
+)
+from casmm.theory.rigorous.constants import (
+    FORMS,
+    PROVED_NAMES,
+    ProvedConstants,
+    prove_constants,
+)
+from casmm.theory.rigorous.exact import eig_bounds, is_positive_definite
+from casmm.theory.rigorous.intervals import (
+    IntervalFunction,
+    branch_and_bound,
+    mean_value,
+)
+
+__all__ = [
+    "FORMS",
+    "PROVED_NAMES",
+    "RIGOROUS_NAMES",
+    "AffineFunction",
+    "IntervalFunction",
+    "ProvedConstants",
+    "RigorousCertificate",
+    "branch_and_bound",
+    "check_certificate",
+    "eig_bounds",
+    "is_positive_definite",
+    "mean_value",
+    "prove_certificate",
+    "prove_certificate_for_gains",
+    "prove_constants",
+    "read_certificate",
+    "write_certificate",
+]

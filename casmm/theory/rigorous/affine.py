@@ -1,0 +1,223 @@
+"""Affine arithmetic (first-order forms with a rigorous remainder) on casmm's SX graphs.
+
+Ball arithmetic loses every correlation between the operands of an instruction, and the graphs of
+M_ST, N_d and Ntil (through ``J^+ = J'(JJ')^-1`` and the heading rotations) are deep: the natural
+enclosure of M_ST on a box of half-width 1e-4 rad is already ~2400x the true variation
+(docs/theory.md, section 10). An affine form keeps the first-order dependency on the box's inputs:
+
+    x = x0 + sum_i x_i eps_i + e eps_x,   eps in [-1, 1],   e >= 0,
+
+one noise symbol ``eps_i`` per non-point input entry, ``e`` the accumulated nonlinear and rounding
+remainder (each form's own symbol: combined by absolute values, never cancelled). Linear
+operations are exact on the coefficients; ``x*y`` bounds the quadratic term by ``R_x R_y``
+(``R = sum |x_i| + e``); smooth unary operations use Taylor's formula with the Lagrange remainder
+``f''(X) delta^2 / 2`` enclosed by arb on the whole interval X. Every value of a transcendental
+function is an arb ball; the float coefficient arithmetic adds ``8 u`` (u = 2^-53) times the sum
+of the magnitudes it combined to ``e``, which bounds its rounding. Comparisons, ``if_else_zero``
+with an undecided condition and the non-smooth operations fall back to the ball rules (sound,
+the correlation is lost there). The result is sound for every point of the input box.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+from flint import arb
+
+from casmm.errors import ConfigError
+from casmm.theory.rigorous.intervals import IntervalFunction, ball, ball_bounds
+
+__all__ = ["AffineFunction", "combine"]
+
+_U = 8 * 2.0 ** -53           # per-operation rounding bound factor (generous: several ulps)
+_TINY = 1e-300                # underflow guard
+
+
+class _Form:
+    __slots__ = ("a", "c", "e")
+
+    def __init__(self, c: float, a: np.ndarray, e: float):
+        self.c, self.a, self.e = c, a, e
+
+    def radius(self) -> float:
+        if self.e == 0 and not self.a.any():
+            return 0.0                    # an exact value (a constant, an input point, a decided truth value)
+        return (float(np.abs(self.a).sum()) + self.e) * (1 + _U) + _TINY
+
+    def to_ball(self) -> arb:
+        if not (math.isfinite(self.c) and math.isfinite(self.e)):
+            return arb("nan")
+        r = self.radius()
+        return ball(self.c - r, self.c + r) if r > 0 else arb(self.c)
+
+
+def combine(weights, forms) -> _Form:
+    """The form of ``sum_k weights[k] forms[k]`` (float weights, exact), rounding added to the remainder."""
+    c = sum(float(w) * f.c for w, f in zip(weights, forms))
+    a = sum(float(w) * f.a for w, f in zip(weights, forms))
+    mag = sum(abs(float(w)) * (abs(f.c) + float(np.abs(f.a).sum())) for w, f in zip(weights, forms))
+    e = sum(abs(float(w)) * f.e for w, f in zip(weights, forms))
+    return _Form(c, a, (e + 2 * len(forms) * _U * mag) * (1 + _U) + _TINY)
+
+
+def _from_ball(b: arb, n: int) -> _Form:
+    if b.is_exact() and b.is_finite() and abs(float(b.mid())) in (0.0, 1.0):
+        return _Form(float(b.mid()), np.zeros(n), 0.0)     # exact truth values stay exact
+    lo, hi = ball_bounds(b)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return _Form(math.nan, np.zeros(n), math.inf)
+    c = 0.5 * (lo + hi)
+    return _Form(c, np.zeros(n), (max(hi - c, c - lo)) * (1 + _U) + _TINY)
+
+
+def _lin(x: _Form, y: _Form, sx: float, sy: float) -> _Form:
+    """sx x + sy y (sx, sy in {+-1, 2, 0}: exact scalings)."""
+    c = sx * x.c + sy * y.c
+    a = sx * x.a + sy * y.a
+    e = abs(sx) * x.e + abs(sy) * y.e + _U * (abs(c) + float(np.abs(a).sum())) + _TINY
+    return _Form(c, a, e)
+
+
+def _mul(x: _Form, y: _Form) -> _Form:
+    c = x.c * y.c
+    a = x.c * y.a + y.c * x.a
+    e = (abs(x.c) * y.e + abs(y.c) * x.e + x.radius() * y.radius()
+         + _U * (abs(c) + float(np.abs(x.c * y.a).sum() + np.abs(y.c * x.a).sum())) + _TINY)
+    return _Form(c, a, e * (1 + _U))
+
+
+def _sq(x: _Form) -> _Form:
+    R = x.radius()
+    q = 0.5 * R * R                      # (delta)^2 in [0, R^2] = R^2/2 +- R^2/2
+    c = x.c * x.c + q
+    a = 2 * x.c * x.a
+    e = (2 * abs(x.c) * x.e + q + _U * (abs(c) + float(np.abs(a).sum()) + q)) * (1 + _U) + _TINY
+    return _Form(c, a, e)
+
+
+def _unary(x: _Form, f0: arb, f1: arb, f2: arb) -> _Form:
+    """Taylor with Lagrange remainder: f(x0) = f0, f'(x0) = f1, f''(X) in f2, |delta| <= R."""
+    if not (f0.is_finite() and f1.is_finite() and f2.is_finite()):
+        return _Form(math.nan, np.zeros_like(x.a), math.inf)
+    R = x.radius()
+    h = 0.25 * R * R * (1 + _U)
+    rem = f2 * arb(h, h) if R > 0 else arb(0)      # f2/2 * [0, R^2]
+    m0, r0 = float(f0.mid()), float(f0.rad())
+    m1, r1 = float(f1.mid()), float(f1.rad())
+    mr, rr = float(rem.mid()), float(rem.rad())
+    c = m0 + mr
+    a = m1 * x.a
+    e = (r0 + rr + abs(m1) * x.e + r1 * R + abs(m0) * _U + abs(mr) * _U
+         + _U * (abs(c) + float(np.abs(a).sum())) + 2 * abs(np.spacing(m0)) + 2 * abs(np.spacing(mr))) * (1 + _U)
+    return _Form(c, a, e + _TINY)
+
+
+def _derivs(op, y0: arb, Y: arb):
+    """(f(y0), f'(y0), f''(Y)) of the smooth unary operations."""
+    if op == ca.OP_SIN:
+        return y0.sin(), y0.cos(), -Y.sin()
+    if op == ca.OP_COS:
+        return y0.cos(), -y0.sin(), -Y.cos()
+    if op == ca.OP_EXP:
+        return y0.exp(), y0.exp(), Y.exp()
+    if op == ca.OP_LOG:
+        return y0.log(), 1 / y0, -1 / (Y * Y)
+    if op == ca.OP_SQRT:
+        return y0.sqrt(), 1 / (2 * y0.sqrt()), -1 / (4 * Y * Y.sqrt())
+    if op == ca.OP_INV:
+        return 1 / y0, -1 / (y0 * y0), 2 / (Y * Y * Y)
+    if op == ca.OP_TAN:
+        s = 1 / (Y.cos() ** 2) if Y.cos().is_finite() else arb("nan")
+        return y0.tan(), 1 / (y0.cos() * y0.cos()), 2 * Y.tan() * s
+    if op == ca.OP_ATAN:
+        return y0.atan(), 1 / (1 + y0 * y0), -2 * Y / ((1 + Y * Y) * (1 + Y * Y))
+    if op == ca.OP_TANH:
+        t0, T = y0.tanh(), Y.tanh()
+        return t0, 1 - t0 * t0, -2 * T * (1 - T * T)
+    return None
+
+
+_SMOOTH = (ca.OP_SIN, ca.OP_COS, ca.OP_EXP, ca.OP_LOG, ca.OP_SQRT, ca.OP_INV, ca.OP_TAN, ca.OP_ATAN, ca.OP_TANH)
+
+
+class AffineFunction(IntervalFunction):
+    """Evaluate an SX Function in affine arithmetic (module docstring); outputs as arb balls.
+
+    Same instruction walk and refusal of unknown operation codes as :class:`IntervalFunction`;
+    the inputs are arb balls, each non-point entry gets its own noise symbol.
+    """
+
+    def __call__(self, *args) -> list[list[arb]]:
+        return [[f.to_ball() for f in out] for out in self.forms(*args)]
+
+    def forms(self, *args) -> list[list[_Form]]:
+        """The affine forms of every output's nonzeros (column-major), before conversion to balls."""
+        inp = self._inputs(args)
+        flat = [b for a in inp for b in a]
+        n = sum(1 for b in flat if not b.is_exact())
+        forms, k = [], 0
+        for a in inp:
+            fa = []
+            for b in a:
+                if b.is_exact():
+                    fa.append(_Form(float(b.mid()), np.zeros(n), 0.0))
+                else:
+                    lo, hi = ball_bounds(b)
+                    c = 0.5 * (lo + hi)
+                    coef = np.zeros(n)
+                    coef[k] = max(hi - c, c - lo) * (1 + _U)
+                    fa.append(_Form(c, coef, _U * abs(c) + _TINY))
+                    k += 1
+            forms.append(fa)
+        zero = _Form(0.0, np.zeros(n), 0.0)
+        w = [zero] * self.n_w
+        outs = [[zero] * sp.nnz() for sp in self.out_shapes]
+        for op, o, i, c in self.prog:
+            if op == ca.OP_MUL:
+                w[o[0]] = _mul(w[i[0]], w[i[1]]) if i[0] != i[1] else _sq(w[i[0]])
+            elif op == ca.OP_ADD:
+                w[o[0]] = _lin(w[i[0]], w[i[1]], 1.0, 1.0)
+            elif op == ca.OP_SUB:
+                w[o[0]] = _lin(w[i[0]], w[i[1]], 1.0, -1.0) if i[0] != i[1] else zero
+            elif op == ca.OP_TWICE:
+                w[o[0]] = _lin(w[i[0]], zero, 2.0, 0.0)
+            elif op == ca.OP_NEG:
+                w[o[0]] = _lin(w[i[0]], zero, -1.0, 0.0)
+            elif op == ca.OP_ASSIGN:
+                w[o[0]] = w[i[0]]
+            elif op == ca.OP_DIV:
+                w[o[0]] = _mul(w[i[0]], self._smooth(ca.OP_INV, w[i[1]], n))
+            elif op == ca.OP_SQ:
+                w[o[0]] = _sq(w[i[0]])
+            elif op in _SMOOTH:
+                w[o[0]] = self._smooth(op, w[i[0]], n)
+            elif op == ca.OP_INPUT:
+                w[o[0]] = forms[i[0]][i[1]]
+            elif op == ca.OP_OUTPUT:
+                outs[o[0]][o[1]] = w[i[0]]
+            elif op == ca.OP_CONST:
+                w[o[0]] = _Form(float(c), np.zeros(n), 0.0)
+            elif op == ca.OP_IF_ELSE_ZERO:
+                cond = w[i[0]].to_ball()
+                if cond.is_finite() and not cond.contains(0):
+                    w[o[0]] = w[i[1]]
+                elif cond.is_zero():
+                    w[o[0]] = zero
+                else:
+                    w[o[0]] = _from_ball(self._other(op, [cond, w[i[1]].to_ball()]), n)
+            else:                      # comparisons, logic, non-smooth ops: the ball rules
+                w[o[0]] = _from_ball(self._other(op, [w[j].to_ball() for j in i]), n)
+        return outs
+
+    def _smooth(self, op, x: _Form, n: int) -> _Form:
+        Y = x.to_ball()
+        if not Y.is_finite():
+            return _Form(math.nan, np.zeros(n), math.inf)
+        if op in (ca.OP_INV, ca.OP_LOG, ca.OP_SQRT) and (Y.contains(0) or (op != ca.OP_INV and not Y > 0)):
+            return _Form(math.nan, np.zeros(n), math.inf)
+        d = _derivs(op, arb(x.c), Y)
+        if d is None:
+            raise ConfigError(f"AffineFunction: no Taylor rule for operation {op}")
+        return _unary(x, *d)

@@ -1,0 +1,434 @@
+"""Proved bounds of the constants of Theorem 1 on (a relaxation of) the admissible region.
+
+The suprema of :mod:`casmm.theory.bounds` are over ``t``, ``||z|| <= s`` and ``q in Q(t)``
+(:mod:`casmm.theory.region`). Here they are bounded *from above* (``m_lo``, lambda1 from below)
+by ball arithmetic (:mod:`casmm.theory.rigorous.intervals`) with branch-and-bound over
+
+    t in [t_lo, t_hi],  theta - theta_ref(t), theta_1 - theta_1,ref(t) in [-delta, delta],
+    theta_2 in theta2_range,
+
+a *superset* of Q(t): the fiber constraint ``u(q) = u_d(t) - e0'(z)`` is dropped (M_ST, N_d and
+Ntil do not depend on the platform position x, y — checked on the SX graph, refused otherwise —
+and theta_2 is allowed its whole range for every z). A sup over a superset bounds the sup over
+Q(t), so the bounds are proved for the region of :mod:`casmm.theory.region`; the tube itself is
+an assumption taken from simulation (docs/theory.md, section 3).
+
+rho(s): Ntil is exactly quadratic in z (its Hessian in z does not depend on z — checked on the
+graph) and vanishes at z = 0, so ``Ntil = L z + 1/2 [z'H_k z]_k`` with ``L = dNtil/dz(0)`` and
+
+    ||Ntil|| / ||z|| <= ||L||_2 + (||z|| / 2) sqrt(sum_k ||H_k||_F^2),
+
+hence ``rho(s) <= A + s B / 2`` for every s with ``A = sup ||L||_2`` (bounded by
+``min(||L||_F, sqrt(||L||_1 ||L||_inf))``) and ``B = sup sqrt(sum_k ||H_k||_F^2)``.
+M_ST eigenvalues: Weyl's inequality around the box midpoint, the midpoint's eigenvalue bounds
+proved by exact rational LDL^T (:func:`~casmm.theory.rigorous.exact.eig_bounds`); Gershgorin
+would need the off-diagonal entries small, which they are not. N_d: the Euclidean norm of the
+entrywise enclosure. Every box enclosure is the intersection of the natural ball evaluation, the
+mean-value form with the exact Jacobian Function of the same SX and affine arithmetic (:data:`FORMS`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from flint import arb
+
+from casmm.control.gains import Gains
+from casmm.errors import ConfigError
+from casmm.params import RobotParams
+from casmm.scenario import Scenario
+from casmm.store import digest
+from casmm.theory.error_model import error_model, gain_inputs
+from casmm.theory.region import ConfigurationRegion
+from casmm.theory.rigorous.affine import AffineFunction, combine
+from casmm.theory.rigorous.exact import eig_bounds
+from casmm.theory.rigorous.intervals import (
+    Box,
+    IntervalFunction,
+    abs_upper,
+    ball,
+    ball_bounds,
+    branch_and_bound,
+    mean_value,
+)
+
+__all__ = [
+    "PROVED_NAMES",
+    "ProvedConstants",
+    "RegionFunctions",
+    "expression_digest",
+    "prove_constants",
+    "region_functions",
+]
+
+#: The proved quantities: sup lambda_max(M_ST), -inf lambda_min(M_ST), sup ||N_d||, A and B of rho(s) <= A + s B / 2.
+PROVED_NAMES = ("m_hi", "m_lo", "Nd", "rho_lin", "rho_quad")
+
+
+class RegionFunctions:
+    """SX Functions of ``x = [t, theta, theta_1, theta_2]`` (x = y = 0, z = 0) for one scenario, from the
+    :class:`~casmm.theory.error_model.ErrorModel`'s own ``parts`` graph, with their ball evaluators and
+    exact Jacobians: ``M`` (M_ST, 9), ``Nd`` (N_d, 3), ``L`` (dNtil/dz at 0, 27), ``H`` (the three
+    Hessians of Ntil in z, 243)."""
+
+    def __init__(self, scenario: Scenario):
+        em = error_model(scenario)
+        s = em._sym
+        outs = em.parts(s["t"], s["z"], s["q"], s["g"], s["p"], s["scales"])
+        Ntil, N_d, M = outs[0], outs[1], outs[2]
+        z, q = s["z"], s["q"]
+        for name, e in (("Ntil", Ntil), ("N_d", N_d), ("M_ST", M)):
+            if ca.depends_on(e, q[0]) or ca.depends_on(e, q[1]):
+                raise ConfigError(f"rigorous bounds: {name} depends on the platform position; the relaxation "
+                                  "that drops the fiber constraint does not apply")
+        H = [ca.hessian(Ntil[k], z)[0] for k in range(3)]
+        if any(ca.depends_on(h, z) for h in H):
+            raise ConfigError("rigorous bounds: Ntil is not quadratic in z; the bound rho <= A + s B/2 does not apply")
+        if ca.depends_on(N_d, z) or ca.depends_on(M, z):
+            raise ConfigError("rigorous bounds: N_d or M_ST depends on z")
+        x = ca.SX.sym("x", 4)
+        qq = ca.vertcat(0, 0, x[1], x[2], x[3])
+
+        def sub(e):
+            return ca.substitute(ca.substitute(ca.substitute(e, q, qq), s["t"], x[0]), z, ca.DM.zeros(z.numel()))
+
+        exprs = {"M": ca.vec(M), "Nd": N_d, "L": ca.vec(ca.jacobian(Ntil, z)),
+                 "H": ca.vertcat(*[ca.vec(h) for h in H])}
+        ins = [x, s["g"], s["p"], s["scales"]]
+        self.fn, self.jac, self.ival, self.ijac, self.aff = {}, {}, {}, {}, {}
+        for name, e in exprs.items():
+            e = sub(e)
+            self.fn[name] = ca.Function(f"proved_{name}", ins, [e], ["x", "g", "p", "scales"], [name], {"cse": True})
+            self.jac[name] = ca.Function(f"proved_{name}_jac", ins, [ca.densify(ca.jacobian(e, x))],
+                                         ["x", "g", "p", "scales"], ["jac"], {"cse": True})
+        self.scenario = scenario
+
+    def interval(self, name: str) -> tuple[IntervalFunction, IntervalFunction]:
+        if name not in self.ival:
+            self.ival[name] = IntervalFunction(self.fn[name])
+            self.ijac[name] = IntervalFunction(self.jac[name])
+        return self.ival[name], self.ijac[name]
+
+    def affine(self, name: str):
+        """The :class:`~casmm.theory.rigorous.affine.AffineFunction` of output ``name``."""
+        if name not in self.aff:
+            self.aff[name] = AffineFunction(self.fn[name])
+        return self.aff[name]
+
+    def digest(self) -> str:
+        """sha256 of the serialized Functions: the hash of the expressions a certificate is proved on."""
+        return digest(*[self.fn[k].serialize() for k in sorted(self.fn)])
+
+
+_CACHE: dict = {}
+
+
+def region_functions(scenario: Scenario) -> RegionFunctions:
+    """The cached :class:`RegionFunctions` of ``scenario``'s trajectory and surface (scales are inputs)."""
+    key = (scenario.trajectory, scenario.surface)
+    if key not in _CACHE:
+        _CACHE[key] = RegionFunctions(scenario)
+    return _CACHE[key]
+
+
+def expression_digest(scenario: Scenario) -> str:
+    """Digest of the Functions the proved constants are evaluated on (see :meth:`RegionFunctions.digest`)."""
+    return region_functions(scenario).digest()
+
+
+# ---------------------------------------------------------------------- the region as boxes
+def _ref_hull(region: ConfigurationRegion, j: int, t_lo: float, t_hi: float) -> tuple[float, float]:
+    """Range of the piecewise-linear ``q_ref,j`` over ``[t_lo, t_hi]`` (its samples inside and the ends)."""
+    inside = region.q[(region.t > t_lo) & (region.t < t_hi), j]
+    ends = np.interp([t_lo, t_hi], region.t, region.q[:, j])
+    v = np.r_[inside, ends]
+    return float(v.min()), float(v.max())
+
+
+class _BoxMap:
+    """Box in ``(t, d_theta, d_theta1, theta_2)`` -> balls of ``x = [t, theta, theta_1, theta_2]``;
+    with ``tube2`` the last coordinate is an offset ``d_theta2`` from the reference theta_2 too."""
+
+    def __init__(self, region: ConfigurationRegion, tube2: float | None = None):
+        self.region, self.tube2 = region, tube2
+
+    def balls(self, b: Box) -> list[arb]:
+        t_lo, t_hi = b.lo[0], b.hi[0]
+        out = [ball(t_lo, t_hi)]
+        pairs = ((1, 2), (2, 3), (3, 4)) if self.tube2 is not None else ((1, 2), (2, 3))
+        for k, j in pairs:
+            lo, hi = _ref_hull(self.region, j, t_lo, t_hi)
+            out.append(ball(lo, hi) + ball(b.lo[k], b.hi[k]))
+        if self.tube2 is None:
+            out.append(ball(b.lo[3], b.hi[3]))
+        return out
+
+    def point(self, m) -> np.ndarray:
+        c = self.region.center([m[0]])[:, 0]
+        return np.array([m[0], c[2] + m[1], c[3] + m[2], m[3] if self.tube2 is None else c[4] + m[3]])
+
+    def centre(self, balls) -> np.ndarray:
+        return np.array([float(x.mid()) for x in balls])
+
+
+def _initial_boxes(region: ConfigurationRegion, scenario: Scenario, t_range, tube2=None) -> list[Box]:
+    tr = scenario.trajectory
+    lo, hi = (0.0, float(tr.T3)) if t_range is None else (float(t_range[0]), float(t_range[1]))
+    if not (0 <= lo < hi <= tr.T3):
+        raise ConfigError(f"t_range: expected 0 <= lo < hi <= T3 = {tr.T3}, got {t_range}")
+    edges = [lo] + [e for e in (tr.T1, tr.T2) if lo < e < hi] + [hi]
+    d = region.delta
+    t2lo, t2hi = region.theta2_range if tube2 is None else (-tube2, tube2)
+    return [Box((a, -d, -d, t2lo), (b, d, d, t2hi)) for a, b in itertools.pairwise(edges)]
+
+
+# ---------------------------------------------------------------------- per-quantity bounds
+#: Enclosures a box bound intersects (all rigorous): natural ball evaluation, mean-value form, affine arithmetic.
+FORMS = ("natural", "mean_value", "affine")
+
+
+def _meet(a: arb, b: arb) -> arb:
+    if not a.is_finite():
+        return b
+    if not b.is_finite():
+        return a
+    try:
+        return a.intersection(b)
+    except ValueError:            # two sound enclosures cannot be disjoint; keep the narrower if rounding says so
+        return a if a.rad() <= b.rad() else b
+
+
+def _entries(rf: RegionFunctions, name: str, xb, fixed, forms=FORMS):
+    """Ball entries of output ``name`` on the box ``xb``: the intersection of the enclosures ``forms``."""
+    f, j = rf.interval(name)
+    out = None
+    if "mean_value" in forms:
+        c = [float(v.mid()) for v in xb]
+        out = mean_value(f, j, xb, c, fixed)           # already met with the natural enclosure
+    elif "natural" in forms:
+        out = f(*([xb] + list(fixed)))[0]
+    if "affine" in forms:
+        aff = rf.affine(name)(*([xb] + list(fixed)))[0]
+        out = aff if out is None else [_meet(a, b) for a, b in zip(out, aff)]
+    if out is None:
+        raise ConfigError(f"forms: expected a subset of {FORMS}, got {forms}")
+    return out
+
+
+def _mid_rad(vals, n):
+    mid = np.array([float(v.mid()) for v in vals]).reshape(n, n, order="F")
+    rad = np.array([float(v.rad()) for v in vals]).reshape(n, n, order="F")
+    # mid is a float rounded to nearest: widen by an ulp so |A - mid| <= rad holds for the exact ball
+    rad = rad * (1 + 1e-15) + np.abs(np.spacing(mid))
+    return mid, rad
+
+
+def ball_lower(x: arb) -> float:
+    return ball_bounds(x)[0]
+
+
+def _ldl_positive(K) -> bool:
+    """Ball LDL^T without pivoting: every pivot surely > 0 proves every matrix of the ball matrix K is PD."""
+    n = len(K)
+    a = [row[:] for row in K]
+    for k in range(n):
+        d = a[k][k]
+        if not (d.is_finite() and d > 0):
+            return False
+        for i in range(k + 1, n):
+            f = a[i][k] / d
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - f * a[k][j]
+    return True
+
+
+def lambda_min_lower_affine(forms) -> float:
+    """A proved lower bound of lambda_min(M) over the box from the affine forms of M's 9 entries.
+
+    Rotate to the float eigenvectors ``Q`` of the centre (``N = Q' sym(M) Q`` as affine forms, so the
+    smallest eigen-direction sees only its own sensitivity), then prove ``N - mu Q'Q >= 0`` by ball
+    LDL^T eliminating the large eigen-directions first: the last pivot is the Schur complement
+    ``N11 - mu - b'(.)^-1 b``, i.e. ``lambda_1 + v'dM v - O(|dM|^2 / gap)`` instead of Weyl's
+    ``lambda_1 - |dM|``. ``Q`` nonsingular (``Q'Q > 0`` checked) makes it a congruence. -inf if unproved.
+    """
+    S = [[combine([0.5, 0.5], [forms[j + 3 * k], forms[k + 3 * j]]) for k in range(3)] for j in range(3)]
+    C = np.array([[S[j][k].c for k in range(3)] for j in range(3)])
+    if not np.all(np.isfinite(C)):
+        return -math.inf
+    _, Q = np.linalg.eigh(C)
+    order = [2, 1, 0]                                   # large eigen-directions first, the smallest last
+    Q = Q[:, order]
+    N = [[combine([Q[j, p] * Q[k, q] for j in range(3) for k in range(3)], [S[j][k] for j in range(3)
+                                                                               for k in range(3)]).to_ball()
+          for q in range(3)] for p in range(3)]
+    G = [[sum((arb(float(Q[j, p])) * arb(float(Q[j, q])) for j in range(3)), arb(0)) for q in range(3)]
+         for p in range(3)]
+    if not _ldl_positive(G) or not all(v.is_finite() for row in N for v in row):
+        return -math.inf
+    lo11 = ball_lower(N[2][2])
+    off = sum(abs_upper(N[2][j]) ** 2 for j in range(2))
+    gap = min(ball_lower(N[0][0]), ball_lower(N[1][1])) - (lo11 + 2 * math.sqrt(off))
+    mu = lo11 - (off / gap if gap > 0 else math.inf)
+    for _ in range(6):
+        if not math.isfinite(mu):
+            return -math.inf
+        m = arb(mu)
+        if _ldl_positive([[N[p][q] - m * G[p][q] for q in range(3)] for p in range(3)]):
+            return mu
+        mu -= max(abs(mu), 1e-12) * 0.05 + (off / gap if gap > 0 else 0.0)
+    return -math.inf
+
+
+def _quantity(name: str, vals) -> float:
+    """Rigorous upper bound of the quantity ``name`` from the ball entries ``vals``."""
+    if not all(v.is_finite() for v in vals):
+        return math.inf
+    if name in ("m_hi", "m_lo"):
+        lo, hi = eig_bounds(*_mid_rad(vals, 3))
+        return hi if name == "m_hi" else -lo
+    a = np.array([abs_upper(v) for v in vals])
+    if name == "Nd":
+        return float(np.nextafter(math.sqrt(float(np.sum(a * a))) * (1 + 1e-15), math.inf))
+    if name == "rho_lin":
+        A = a.reshape(3, 9, order="F")
+        fro = math.sqrt(float(np.sum(A * A)))
+        n1n8 = math.sqrt(float(A.sum(axis=0).max() * A.sum(axis=1).max()))
+        return float(np.nextafter(min(fro, n1n8) * (1 + 1e-14), math.inf))
+    if name == "rho_quad":
+        return float(np.nextafter(math.sqrt(float(np.sum(a * a))) * (1 + 1e-15), math.inf))
+    raise ConfigError(f"quantity: expected one of {PROVED_NAMES}, got {name!r}")
+
+
+def _point_value(name: str, v: np.ndarray) -> float:
+    if name in ("m_hi", "m_lo"):
+        ev = np.linalg.eigvalsh(0.5 * (v.reshape(3, 3, order="F") + v.reshape(3, 3, order="F").T))
+        return float(ev[-1] if name == "m_hi" else -ev[0])
+    if name == "rho_lin":
+        return float(np.linalg.norm(v.reshape(3, 9, order="F"), 2))
+    return float(np.linalg.norm(v))
+
+
+_SOURCE = {"m_hi": "M", "m_lo": "M", "Nd": "Nd", "rho_lin": "L", "rho_quad": "H"}
+
+
+@dataclass(frozen=True)
+class ProvedConstants:
+    """Proved bounds on the region (see the module docstring): ``bounds[name]`` is a
+    :class:`~casmm.theory.rigorous.intervals.BnBResult` per name of :data:`PROVED_NAMES` (``m_lo``
+    stores ``-inf lambda_min``). ``rho(s) <= rho_lin + s rho_quad / 2``; ``lambda1 >= min(1, m_lo)/2``,
+    ``lambda2 <= max(1, m_hi)/2``."""
+
+    bounds: dict
+    t_range: tuple
+    region: dict
+    digest: str
+    wall_s: float
+
+    def upper(self, name: str) -> float:
+        return self.bounds[name].upper
+
+    @property
+    def m_lo(self) -> float:
+        """Proved lower bound of the smallest eigenvalue of M_ST."""
+        return -self.bounds["m_lo"].upper
+
+    @property
+    def m_hi(self) -> float:
+        return self.bounds["m_hi"].upper
+
+    @property
+    def Nd(self) -> float:
+        return self.bounds["Nd"].upper
+
+    def rho(self, s: float) -> float:
+        """Proved upper bound of rho(s) (``A + s B / 2``, rounded up)."""
+        a, b = self.bounds["rho_lin"].upper, self.bounds["rho_quad"].upper
+        return float(np.nextafter(a + 0.5 * s * b * (1 + 1e-15), math.inf))
+
+    @property
+    def lambda1(self) -> float:
+        """Proved lower bound of lambda1 = min(1, m_lo)/2 (31)."""
+        return min(1.0, self.m_lo) / 2
+
+    @property
+    def lambda2(self) -> float:
+        """Proved upper bound of lambda2 = max(1, m_hi)/2 (31)."""
+        return max(1.0, self.m_hi) / 2
+
+    def to_dict(self) -> dict:
+        return {"bounds": {k: v.to_dict() for k, v in self.bounds.items()}, "t_range": list(self.t_range),
+                "region": self.region, "expressions_digest": self.digest, "wall_s": self.wall_s,
+                "lambda1_lower": self.lambda1, "lambda2_upper": self.lambda2, "m_lo_lower": self.m_lo,
+                "Nd_upper": self.Nd, "rho": "rho(s) <= rho_lin + s rho_quad / 2",
+                "relaxation": "fiber constraint dropped; theta_2 over its whole range; tube hull per time box"}
+
+
+def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegion, names=PROVED_NAMES,
+                    t_range=None, budget: int = 200, rel_tol: float = 1e-3, forms=FORMS,
+                    t_scale: float = 5.0, params: RobotParams | None = None,
+                    theta2_tube: float | None = None) -> ProvedConstants:
+    """Branch-and-bound proofs of the constants ``names`` on the region (module docstring).
+
+    Parameters
+    ----------
+    gains, scenario, region
+        The gain set (rho and the z-dynamics depend on it), the scenario (plant, disturbance
+        scales, trajectory) and the tube :class:`~casmm.theory.region.ConfigurationRegion`.
+    names : iterable of str
+        Subset of :data:`PROVED_NAMES`.
+    t_range : (float, float), optional
+        Time window (default ``[0, T3]``); boxes are split at the trajectory's switching times.
+    budget : int
+        Boxes per quantity; ``rel_tol`` stops a quantity early when its enclosure is that tight.
+    forms : tuple of str
+        Enclosures intersected on every box (:data:`FORMS`): natural ball evaluation, the mean-value
+        form with the exact Jacobian Function, affine arithmetic (:mod:`~casmm.theory.rigorous.affine`).
+    t_scale : float
+        A time width of ``t_scale`` seconds counts as 1 rad when choosing the split dimension.
+    theta2_tube : float, optional
+        Region-restricted variant: theta_2 within ``theta2_tube`` of the reference path's theta_2(t)
+        (a tube on all three angles, the configurations the run visits) instead of its whole range.
+
+    Returns
+    -------
+    ProvedConstants
+    """
+    t0 = time.perf_counter()
+    bad = [n for n in names if n not in PROVED_NAMES]
+    if bad:
+        raise ConfigError(f"names: expected a subset of {PROVED_NAMES}, got {bad}")
+    rf = region_functions(scenario)
+    g, p, scales = gain_inputs(gains, params, scenario)
+    fixed = (g.tolist(), p.tolist(), scales.tolist())
+    if theta2_tube is not None and not theta2_tube >= 0:
+        raise ConfigError(f"theta2_tube: expected a non-negative half-width (rad), got {theta2_tube}")
+    bm = _BoxMap(region, theta2_tube)
+    boxes = _initial_boxes(region, scenario, t_range, theta2_tube)
+    scale = np.array([t_scale, 1.0, 1.0, 1.0])
+    out = {}
+    for name in names:
+        src = _SOURCE[name]
+        fpt = rf.fn[src]
+
+        def upper(b, src=src, name=name):
+            xb = bm.balls(b)
+            u = _quantity(name, _entries(rf, src, xb, fixed, tuple(forms)))
+            if name == "m_lo" and "affine" in forms:
+                # the rotated Schur-complement bound of lambda_min (tighter than Weyl for ill-conditioned M_ST)
+                u = min(u, -lambda_min_lower_affine(rf.affine("M").forms(*([xb] + list(fixed)))[0]))
+            return u
+
+        def point(m, name=name, fpt=fpt):
+            v = np.asarray(fpt(bm.point(m), *fixed)).ravel(order="F")
+            return _point_value(name, v)
+
+        out[name] = branch_and_bound(upper, point, boxes, scale=scale, budget=budget, rel_tol=rel_tol)
+    lo, hi = boxes[0].lo[0], boxes[-1].hi[0]
+    desc = dict(region.describe(), theta2_tube=theta2_tube, forms=list(forms))
+    return ProvedConstants(bounds=out, t_range=(lo, hi), region=desc, digest=rf.digest(),
+                           wall_s=time.perf_counter() - t0)

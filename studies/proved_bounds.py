@@ -1,0 +1,184 @@
+"""Proved bounds next to the sampled estimates, for every gain set of the gain study (issue 15).
+
+    python studies/proved_bounds.py --out results [--fresh] [--quiet] [--budget N]
+
+For each gain set of results/gain_study.csv (paper, moonshot-candidate, tuned-slsqp,
+tuned-nelder-mead; test condition 1) writes one row of ``proved_bounds.md``:
+
+* the sampled/IPOPT estimates of the gain study (lower estimates of the suprema over Q(t));
+* proved bounds by ball + affine arithmetic with branch-and-bound (casmm/theory/rigorous) on two
+  regions: the **default region** (the study's: t in [0, T3], tube delta = 0.1 rad on theta,
+  theta_1, theta_2 over its range; fiber dropped), and the **thin tube** the run visits (delta =
+  1e-3 rad on all three angles around the gains' own run, also time-varying on theta_2), each with
+  its own point lower value, so that the pair brackets the sup over that region;
+* whether the analytic certificate is proved (it needs all of them finite and (29)).
+
+Rows are kept in ``proved_bounds_rows.jsonl`` (:class:`casmm.store.RowStore`, stamped with the
+sources), so a rerun resumes. Reads results/gain_study.csv and results/gain_study_tuned.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+from casmm.control.gains import Gains
+from casmm.scenario import Scenario
+from casmm.store import (
+    RowStore,
+    atomic_write_text,
+    configure_progress_log,
+    source_digest,
+)
+from casmm.theory import ConfigurationRegion
+from casmm.theory.rigorous.certificate import check_analytic, initial_enclosure
+from casmm.theory.rigorous.constants import prove_constants
+from casmm.theory.runs import run_for_region
+
+ROOT = Path(__file__).resolve().parents[1]
+LOG = logging.getLogger("casmm.studies.proved_bounds")
+STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params.py", "casmm/loop", "casmm/theory",
+                 "studies/proved_bounds.py")
+ROWS_FILE = "proved_bounds_rows.jsonl"
+MOONSHOT = Gains(k=(300.0, 300.0, 300.0), alpha1=(1.0, 1.0, 1.0), alpha2=(3.0, 3.0, 3.0), K_lambda=(12250.0,))
+THIN = 1e-3
+#: Enclosures per box: affine arithmetic is the tightest, but costs 0.13 s a box on the Hessian graph
+#: (21k instructions) and the mean-value form 0.03 s (its Jacobian graph has 132k), with no gain measured at
+#: 600 boxes: rho_quad uses the natural enclosure (3 ms a box).
+FORMS = {"m_hi": ("natural", "mean_value", "affine"), "m_lo": ("natural", "mean_value", "affine"),
+         "Nd": ("natural", "mean_value", "affine"), "rho_lin": ("natural", "affine"), "rho_quad": ("natural",)}
+#: Boxes per constant: the thin tube (where the proofs close) and the default region (where they
+#: cannot: docs/theory.md, section 10; a small budget documents that).
+BUDGET, BUDGET_DEFAULT = 600, 30
+
+
+def gain_sets(results: Path) -> dict:
+    tuned = json.loads((results / "gain_study_tuned.json").read_text())
+    return {"paper": Gains.paper(), "moonshot-candidate": MOONSHOT,
+            "tuned-slsqp": Gains.from_dict(tuned["gradient"]["gains"]),
+            "tuned-nelder-mead": Gains.from_dict(tuned["baseline"]["gains"])}
+
+
+def sampled_row(results: Path, case: str) -> dict:
+    with open(results / "gain_study.csv") as f:
+        for r in csv.DictReader(f):
+            if r["case"] == case and r["condition"] == "1":
+                return {k: float(r[k]) for k in ("rho_z0", "norm_z0", "lambda1", "lambda2", "Nd_bar")}
+    return {}
+
+
+def prove(gains, sc, region, budget, tube2):
+    """Every constant of :data:`FORMS` on ``region`` (``theta2_tube=tube2``), as plain dicts."""
+    out = {}
+    for name, forms in FORMS.items():
+        pc = prove_constants(gains, sc, region, names=[name], budget=budget, rel_tol=0.02, forms=forms,
+                             theta2_tube=tube2)
+        out[name] = {k: v for k, v in pc.bounds[name].to_dict().items() if k != "where"}
+    return out
+
+
+def study_row(case: str, gains: Gains, results: Path, budget: int, budget_default: int) -> dict:
+    """Sampled estimates and proved bounds on both regions for one gain set (condition 1)."""
+    t0 = time.perf_counter()
+    sc = Scenario.paper(1)
+    run, diverged = run_for_region(gains, sc)
+    smp = sampled_row(results, case)
+    row = {"key": case, "case": case, "gains": gains.to_dict(), "sampled": smp, "region_run": diverged or "own run"}
+    regions = {"default": (ConfigurationRegion.from_result(run, scenario=sc), None),
+               "thin": (ConfigurationRegion.from_result(run, scenario=sc, delta=THIN), THIN)}
+    init = initial_enclosure(gains, sc)
+    for label, (reg, tube2) in regions.items():
+        LOG.info("%s: proving on the %s region", case, label)
+        b = prove(gains, sc, reg, budget if tube2 is not None else budget_default, tube2)
+        c = {"rho_lin": b["rho_lin"]["upper"], "rho_quad": b["rho_quad"]["upper"], "Nd": b["Nd"]["upper"],
+             "m_hi": b["m_hi"]["upper"], "m_lo": -b["m_lo"]["upper"]}
+        s = smp.get("norm_z0", init["norm_z0_upper"])
+        finite = all(math.isfinite(v) for v in c.values())
+        cert = check_analytic(gains, c, max(s, init["norm_z0_upper"]), init["V0"][1]) if finite else \
+            {"ok": False, "failed": ["a constant is unbounded within the budget"]}
+        row[label] = {"bounds": b, "rho_at_z0": c["rho_lin"] + s * c["rho_quad"] / 2 if finite else math.inf,
+                      "lambda1": min(1.0, c["m_lo"]) / 2, "lambda2": max(1.0, c["m_hi"]) / 2,
+                      "analytic_proved": bool(cert["ok"]), "analytic_failed": cert["failed"][:1]}
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def fmt(x, spec=".4g"):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, spec))
+
+
+def write_md(out: Path, rows: list[dict], budget: int, budget_default: int) -> None:
+    """``proved_bounds.md``: the table and the per-constant details."""
+    lines = ["# Proved bounds against sampled estimates (issue 15)", "",
+             ("Generated by `python studies/proved_bounds.py --out results` (test condition 1; "
+             f"{budget} boxes per constant on the thin tube, {budget_default} on the default region). *Sampled* = the gain study's sampled/IPOPT value (a lower estimate of "
+             "the sup over Q(t), default region). *Proved* = an upper bound (lambda1: a lower bound) by ball + affine "
+             "arithmetic with branch-and-bound on a superset of the region (fiber dropped); *point* = the best value "
+             "the branch-and-bound evaluated on that superset, so [point, proved] brackets its sup. *ratio* = "
+             "proved / point. Default region: the gain study's (delta = 0.1 rad, theta_2 over its range); thin "
+             f"tube: delta = {THIN:g} rad on theta, theta_1 and theta_2 around the gains' run. inf = not bounded within "
+             "the box budget (docs/theory.md, section 10)."), ""]
+    head = ("| gain set | region | rho(norm z0) sampled | rho proved | Nd sampled | Nd proved / point | "
+            "lambda2 sampled | lambda2 proved | m_hi proved / point (ratio) | lambda1 sampled | lambda1 proved | "
+            "analytic proved |")
+    lines += [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        smp = r["sampled"]
+        for label in ("default", "thin"):
+            d = r[label]
+            b = d["bounds"]
+            lines.append(
+                f"| {r['case']} | {label} | {fmt(smp.get('rho_z0'))} | {fmt(d['rho_at_z0'])} | {fmt(smp.get('Nd_bar'))} | "
+                f"{fmt(b['Nd']['upper'])} / {fmt(b['Nd']['lower'])} | {fmt(smp.get('lambda2'))} | {fmt(d['lambda2'])} | "
+                f"{fmt(b['m_hi']['upper'])} / {fmt(b['m_hi']['lower'])} ({fmt(b['m_hi']['ratio'], '.3g')}) | "
+                f"{fmt(smp.get('lambda1'))} | {fmt(d['lambda1']) if d['lambda1'] > 0 else 'not proved (m_lo bound <= 0)'} | "
+                f"{d['analytic_proved']} |")
+    lines += ["", "Per constant (upper / point / boxes / budget exhausted):", ""]
+    for r in rows:
+        for label in ("default", "thin"):
+            parts = [f"{k}: {fmt(v['upper'])} / {fmt(v['lower'])} / {v['n_boxes']} / {v['exhausted']}"
+                     for k, v in r[label]["bounds"].items()]
+            lines.append(f"* {r['case']}, {label}: " + "; ".join(parts) +
+                         (f"; analytic: {r[label]['analytic_failed'][0]}" if r[label]["analytic_failed"] else ""))
+    lines += ["", ("m_lo is stored as -inf lambda_min (its 'upper' is minus the proved lower bound). rho proved = "
+                   "rho_lin + ||z0|| rho_quad / 2 (Ntil is quadratic in z). No certificate of the gain study is proved "
+                   "(docs/theory.md, section 10).")]
+    atomic_write_text(out / "proved_bounds.md", "\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results")
+    ap.add_argument("--budget", type=int, default=BUDGET, help=f"boxes per constant on the thin tube ({BUDGET})")
+    ap.add_argument("--budget-default", type=int, default=BUDGET_DEFAULT,
+                    help=f"boxes per constant on the default region ({BUDGET_DEFAULT})")
+    ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    configure_progress_log(LOG, "proved_bounds", args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = source_digest(ROOT, STAMP_SOURCES, salt=f"budget={args.budget},{args.budget_default}")
+    store = RowStore(out / ROWS_FILE, stamp=stamp, fresh=args.fresh)
+    rows = []
+    for case, gains in gain_sets(ROOT / "results").items():
+        row = store.get(case)
+        if row is None:
+            row = study_row(case, gains, ROOT / "results", args.budget, args.budget_default)
+            store.add(row)
+        rows.append(row)
+    write_md(out, rows, args.budget, args.budget_default)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
