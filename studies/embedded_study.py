@@ -38,7 +38,8 @@ import numpy as np
 
 from casmm import __version__
 from casmm.control import RobustController
-from casmm.control.gains import Gains, load_gains
+from casmm.control.gains import Gains, load_gains, read_gains_file, read_sensor
+from casmm.errors import ConfigError
 from casmm.export import C_OPT_FLAGS, C_WARN_FLAGS, export, function_sha256
 from casmm.loop import ClosedLoop, SampledLoop
 from casmm.scenario import Scenario
@@ -113,6 +114,22 @@ SHIP_CHECK = 2.0
 
 
 # --------------------------------------------------------------------------------------------- rows
+
+#: Row-name prefix of the synthesis result among the candidates of section 4.
+SYNTH_PREFIX = "synthesis"
+
+
+def read_shipped(path: Path):
+    """``(gains, tau_f, provenance)`` of the synthesis result (results/shipped_gains.json), or None if absent."""
+    if not path.is_file():
+        _say(f"no {path}: the recommendation is the hand derivation (run studies/shipped_gains.py first)")
+        return None
+    gains, prov = read_gains_file(path, "robust")
+    sensor = read_sensor(path)
+    if sensor is None or sensor.filter_tau is None or sensor.delay != 1:
+        raise ConfigError(f"{path}: expected a sensor section with delay 1 and a filter (casmm tune --loop sampled)")
+    return gains, sensor.filter_tau, prov
+
 
 @functools.lru_cache(maxsize=None)
 def loop_for(scenario, dt=1e-3, substeps=1, delay=0, filter_tau=None, contact="rigid", plant="task"):
@@ -262,6 +279,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results", help="results folder (default results)")
     ap.add_argument("--gains", action="append", default=[], metavar="FILE",
                     help="extra robust gain set(s) to evaluate next to the paper's (e.g. from `casmm tune`)")
+    ap.add_argument("--shipped", default=None, metavar="FILE",
+                    help="the synthesis result the recommendation ships (default <out>/shipped_gains.json, written "
+                         "by studies/shipped_gains.py; without it the recommendation is the hand derivation)")
     ap.add_argument("--no-bench", action="store_true", help="skip building/timing the C export")
     ap.add_argument("--fresh", action="store_true", help="ignore finished rows and start over")
     ap.add_argument("--rows", default=str(cache_dir("embedded-study") / "rows.jsonl"),
@@ -280,6 +300,7 @@ def main(argv=None) -> int:
     sc1, sc2 = Scenario.paper(1), Scenario.paper(2)
     paper = Gains.paper()
     extra = [(Path(f).stem, load_gains(f, "robust")) for f in args.gains]
+    shipped = read_shipped(Path(args.shipped) if args.shipped else out / "shipped_gains.json")
 
     # ---------------------------------------------------------------- masses, derived rate limit
     stages.note("inertias along the reference paths, velocity-loop rate limit")
@@ -359,6 +380,9 @@ def main(argv=None) -> int:
                replace(ship, K_lambda=(SHIP_CHECK * ship_K,)), 1, SHIP_FILTER_TAU)]
     cands += [(f"{name} (gains file), delay 1 + {SHIP_FILTER_TAU * 1e3:g} ms filter", g, 1, SHIP_FILTER_TAU)
               for name, g in extra]
+    if shipped is not None:   # the synthesis result (issue 13) with the sensor model its file records
+        g_s, tf_s, _ = shipped
+        cands += [(f"{SYNTH_PREFIX} (shipped_gains.json), delay 1 + {tf_s * 1e3:.3g} ms filter", g_s, 1, tf_s)]
     q_c = masses["q"][np.flatnonzero(contact)[len(m_contact) // 2]]
     cand_rows = []
     for name, g, d, tf in cands:
@@ -392,7 +416,8 @@ def main(argv=None) -> int:
                [("paper d0", paper, 0, 1.0), ("paper d1", paper, 1, 1.0)] for k_w in WALL_K_MAP}
     local = {(name, rate): local_instability(pth, paper.k, rate) for name, pth in paths.items() for rate in RATES}
     md = report(rate_rows + [(r, sc, row, "joint") for r, sc, row in joint_rows], delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_lo, m_hi, limits, ship_K,
-                ship_beta, notes, time.perf_counter() - t_start, local, (rows.computed, rows.reused), m_ref=m_ref)
+                ship_beta, notes, time.perf_counter() - t_start, local, (rows.computed, rows.reused), m_ref=m_ref,
+                shipped=shipped)
     atomic_write_text(out / "embedded_study.md", md)
     print(f"wrote {out / 'embedded_study.md'}, {out / 'embedded_study.png'}"
           + ("" if args.no_bench else f", {out / 'benchmarks_export.md'}")
@@ -502,7 +527,7 @@ def write_figure(path, rate_rows, delay_rows, lin, wall_rows, cand_rows, f_mins,
 
 
 def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_lo, m_hi, limits, ship_K,
-           ship_beta, notes, elapsed, local, counts=(0, 0), *, m_ref: float) -> str:
+           ship_beta, notes, elapsed, local, counts=(0, 0), *, m_ref: float, shipped=None) -> str:
     lam_max, t_lam = limits["paper-1"]
     f_min = lam_max / 2
     lam2, t_lam2 = limits["paper-2"]
@@ -731,8 +756,24 @@ def report(rate_rows, delay_rows, lin, lin_ref, wall_rows, cand_rows, masses, m_
     check = next(e for e in cand_rows if e["name"].startswith("margin check"))
     paper_row = cand_rows[0]
     z_ship = 1 - ship_beta * (1 + ship_K)
-    L += ["**Recommendation.** Ship "
-          f"`k = (48.6, 37.8, {SHIP_K3:g})`, `alpha1`, `alpha2` as Table 5, `K_λ = {ship_K:g}`, with a "
+    synth = next((e for e in cand_rows if e["name"].startswith(SYNTH_PREFIX)), None)
+    if shipped is not None and synth is not None:
+        g_s, tf_s, prov = shipped
+        vec = lambda v: "(" + ", ".join(f"{x:.4g}" for x in v) + ")"   # noqa: E731
+        ok = all(r["stable"] for r in synth["rigid"].values())
+        L += ["**Recommendation.** Ship the synthesis result `results/shipped_gains.json` "
+              f"(`casmm tune --loop sampled` on the `ship-train` scenarios, studies/shipped_gains.py): "
+              f"`k = {vec(g_s.k)}`, `alpha1 = {vec(g_s.alpha1)}`, `alpha2 = {vec(g_s.alpha2)}`, "
+              f"`K_λ = {g_s.K_lambda[0]:.4g}`, with the first-order force filter `tau_f = {tf_s * 1e3:.3g} ms` "
+              "its file's `\"sensor\"` section records, behind a one-sample-delayed sensor at 1 kHz. In this "
+              "study's runs it is " + ("stable on the rigid wall in both conditions" if ok else
+                                       "NOT stable on the rigid wall in both conditions (see the table)")
+              + f" (row `{synth['name']}`); shipped_gains.md has its checks in casmm's sampled loop on every "
+              "scenario, in MuJoCo and in the exported C. The hand derivation below (the previous "
+              "recommendation, row `ship`) is why a design of this kind works, and the synthesis' start:", ""]
+    L += [("**The hand-derived design** (the synthesis' starting point). " if shipped is not None and synth
+           is not None else "**Recommendation.** Ship ")
+          + f"`k = (48.6, 37.8, {SHIP_K3:g})`, `alpha1`, `alpha2` as Table 5, `K_λ = {ship_K:g}`, with a "
           f"first-order force filter `tau_f = {SHIP_FILTER_TAU * 1e3:g} ms` in the firmware behind the "
           "sensor, at 1 kHz. Design for a one-sample delay: the force that answers a torque can be "
           "measured at the next sample at the earliest. Why:", "",

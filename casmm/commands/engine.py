@@ -46,6 +46,9 @@ def add_parser(sub) -> None:
                    help="algebraic: the force loop solved within each step, as the paper's Simulink model and "
                         "`casmm simulate`; delayed: the controller sees the previous step's contact force "
                         "(a sampled sensor)")
+    p.add_argument("--filter-tau", type=real(0, 1, unit="s"), default=None, metavar="S",
+                   help="delayed: first-order force filter time constant (s) in the controller; default the "
+                        "--gains file's \"sensor\" section (casmm tune --loop sampled), else none")
     p.add_argument("--control-rate", type=whole(1000, 100_000), default=1000, metavar="HZ",
                    help="controller rate in Hz, a multiple of 1000 (default 1000; the engine steps at this rate)")
     p.add_argument("--half-linear-command", action="store_true",
@@ -81,6 +84,37 @@ def check_resources(duration: float | None, control_rate: int) -> None:
                        f"{MAX_LOG_BYTES / per_step / control_rate:.0f} s at {control_rate} Hz) or --control-rate")
 
 
+def _filter_tau(args):
+    """The force filter of a delayed measurement: ``--filter-tau``, else the gains file's sensor model.
+
+    A file's sensor model is used only with ``--force-measurement delayed`` (the algebraic loop has no
+    sensor); a note on stderr says when the file assumed another control rate.
+    """
+    import sys
+
+    from casmm.control.gains import read_sensor
+    from casmm.errors import ConfigError
+
+    if args.force_measurement != "delayed":
+        if args.filter_tau is not None:
+            raise CliError("--filter-tau: needs --force-measurement delayed (the algebraic loop has no sensor)")
+        return None
+    if args.filter_tau is not None:
+        return args.filter_tau
+    if args.gains in (None, "paper"):
+        return None
+    try:
+        sensor = read_sensor(args.gains)
+    except ConfigError as exc:
+        raise CliError(str(exc).splitlines()[0]) from None
+    if sensor is None:
+        return None
+    if sensor.rate != args.control_rate:
+        print(f"casmm engine: note: {args.gains} assumes a {sensor.rate:g} Hz control rate, running at "
+              f"{args.control_rate} Hz", file=sys.stderr)
+    return sensor.filter_tau
+
+
 def _run(args) -> int:
     if args.control_rate % 1000:
         raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
@@ -99,10 +133,11 @@ def _run(args) -> int:
     from casmm.engine.loop import ENGINE_METRIC_KEYS, EngineLoop, EngineOptions
     from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
     gains, _ = gains_from_option(args.gains, "robust")
+    filter_tau = _filter_tau(args)
     scenario = scenario_for_condition(args.condition)
     controller = with_null_space_option(make_controller("robust", gains), args, args.gains, scenario)
     opts = EngineOptions(mode=args.mode, force_measurement=args.force_measurement,
-                         control_substeps=args.control_rate // 1000, seed=args.seed)
+                         control_substeps=args.control_rate // 1000, seed=args.seed, filter_tau=filter_tau)
     if args.noise is not None:
         opts = replace(opts, noise_q=args.noise[0], noise_nu=args.noise[1], noise_force=args.noise[2])
     if args.half_linear_command:

@@ -1,5 +1,10 @@
 """``casmm tune``: bound-driven or simulation-driven gain synthesis (:mod:`casmm.theory.synthesis`); writes a gains
-file that ``casmm simulate --gains FILE`` and ``casmm verify --gains FILE`` accept."""
+file that ``casmm simulate --gains FILE`` and ``casmm verify --gains FILE`` accept.
+
+``--loop sampled`` tunes on the loop that ships (:mod:`casmm.theory.synthesis.sampled`): the sampled-data loop
+with a delayed, filtered force sensor and actuator limits, all four gain blocks and the filter's tau_f free, the
+worst case over a scenario set (``--scenarios``), checked on a second set (``--validate-scenarios``); the file's
+``"sensor"`` section records the delay, filter and rate the gains assume."""
 
 from __future__ import annotations
 
@@ -40,6 +45,15 @@ TRACKING_ONLY = {"weights": "--weights", "method": "--method", "max_iter": "--ma
                  "no_baseline": "--no-baseline"}
 #: Defaults of the tracking-only options.
 TRACKING_DEFAULTS = {"method": "slsqp", "max_iter": 20, "span": 100.0}
+#: Options of the sampled loop only (``--loop sampled``).
+SAMPLED_ONLY = {"scenarios": "--scenarios", "validate_scenarios": "--validate-scenarios", "rate": "--rate",
+                "delay": "--delay", "filter_tau": "--filter-tau", "aggregate": "--aggregate", "horizon": "--horizon",
+                "no_limits": "--no-limits", "max_peak_ratio": "--max-peak-ratio", "no_margin": "--no-margin"}
+#: Options of the continuous loop only.
+CONTINUOUS_ONLY = {"certificate": "--certificate", "max_peak_torque": "--max-peak-torque",
+                   "null_space": "--null-space"}
+#: Scenario-set presets (casmm.scenario.sets.SET_PRESETS, written out to keep the parser import-light).
+SET_PRESET_NAMES = ("ship-train", "ship-validate")
 
 
 def parse_weights(text: str | None) -> dict | None:
@@ -81,9 +95,120 @@ def _out_file(path: str) -> Path:
     return p
 
 
+def _scenario_set(spec: str, rate, delay, option: str, surface=None):
+    """A ScenarioSet from a preset or file, every member moved to ``--rate``/``--delay``/``--surface`` when given."""
+    from dataclasses import replace
+
+    from casmm.errors import ConfigError
+    from casmm.scenario.sets import ScenarioSet
+
+    try:
+        sset = ScenarioSet.resolve(spec)
+        if rate is not None or delay is not None or surface is not None:
+            kw = {k: v for k, v in (("rate", rate), ("delay", delay), ("surface", surface)) if v is not None}
+            members = tuple(dict.fromkeys(replace(m, **kw) for m in sset))
+            sset = ScenarioSet(sset.name, members)
+    except ConfigError as exc:
+        raise CliError(f"{option}: {str(exc).splitlines()[0]}") from None
+    return sset
+
+
+def _run_sampled(args) -> int:
+    from casmm.control.gains import SensorModel, read_sensor
+    from casmm.errors import ConfigError
+    from casmm.loop.sampled import ActuatorLimits
+    from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SampledProblem, SampledSetup,
+                                                tune_sampled)
+
+    if args.objective != "tracking":
+        raise CliError("--objective bound: does not apply to --loop sampled (the sampled search is a tracking search)")
+    reject_inapplicable(args, CONTINUOUS_ONLY, "to --loop sampled")
+    if args.plant != "task" or args.substeps != 1:
+        raise CliError("--plant/--substeps: do not apply to --loop sampled (the task plant; sub-steps follow the wall)")
+    if args.method == "ipopt":
+        raise CliError("--method ipopt: does not apply to --loop sampled (lbfgsb or slsqp)")
+    weights = parse_weights(args.weights)
+    out_path = _out_file(args.out)
+    train = _scenario_set(args.scenarios or "ship-train", args.rate, args.delay, "--scenarios", args.surface)
+    validate = (_scenario_set(args.validate_scenarios, args.rate, args.delay, "--validate-scenarios", args.surface)
+                if args.validate_scenarios else None)
+    if validate is not None and set(train) & set(validate):
+        print("casmm tune: warning: the validation set shares scenarios with the training set", file=sys.stderr)
+    x0, tf0 = HAND_GAINS, HAND_FILTER_TAU
+    if args.start is not None:
+        x0, _ = gains_from_option(args.start, "robust")
+        if args.start != "paper":
+            sensor = read_sensor(args.start)
+            tf0 = sensor.filter_tau if sensor is not None and sensor.filter_tau else tf0
+    if args.filter_tau is not None:
+        tf0 = args.filter_tau
+    try:
+        setup = SampledSetup(limits=None if args.no_limits else ActuatorLimits.from_params(), n_steps=args.horizon,
+                             weights=tuple((weights or {}).items()) or SampledSetup().weights)
+        kw = {"aggregate": args.aggregate or "lse"}
+        problem = SampledProblem(train, setup, reference=(x0, tf0), **kw)
+        progress = progress_printer("tune", args.quiet)
+        runs = tune_sampled(problem, x0, tf0, time_limit=args.time_limit, max_iter=args.max_iter or 20,
+                            baseline=not args.no_baseline, seed=args.seed,
+                            span=(args.span if args.span else None) if args.span is not None else 30.0,
+                            max_peak_ratio=args.max_peak_ratio, margin=not args.no_margin,
+                            method=args.method or "lbfgsb", progress=progress)
+    except ConfigError as exc:
+        raise CliError(str(exc).splitlines()[0]) from None
+    best = runs["gradient"]
+    tf_best = best.provenance["filter_tau"]
+    report = {"objective": "tracking", "loop": "sampled", **{k: v.to_dict() for k, v in runs.items()}}
+    start_J = problem.robust_value(x0, tf0)["J"]
+    report["train"] = {"set": train.name, "J_start": start_J, "J_tuned": best.objective}
+    if validate is not None:
+        vproblem = SampledProblem(validate, setup, reference=(x0, tf0), **kw)
+        v_best, v_start = vproblem.robust_value(best.gains, tf_best), vproblem.robust_value(x0, tf0)
+        report["validation"] = {"set": validate.name, "J_start": v_start["J"], "J_tuned": v_best["J"],
+                                "gap": v_best["J"] - best.objective, "per_scenario": v_best["per_scenario"],
+                                "evaluation": vproblem.evaluate(best.gains, tf_best, margin=not args.no_margin)}
+    rates = sorted({m.rate for m in train})
+    sensor = SensorModel(delay=min(m.delay for m in train), filter_tau=tf_best, rate=rates[0])
+    prov = {"objective": "tracking", "loop": "sampled", "status": best.status, "method": best.method,
+            "scenarios": train.name, "validate_scenarios": validate.name if validate else None,
+            "scenario_delays": sorted({m.delay for m in train}), "scenario_rates": rates,
+            "limits": setup.limits.to_dict() if setup.limits else None, "seed": args.seed,
+            "objective_value": best.objective, "start": args.start or "hand (embedded study)", "tool": "casmm tune",
+            "sensor": sensor.to_dict()}
+    if validate is not None:
+        prov["validation_gap"] = report["validation"]["gap"]
+    feasible = best.status in FEASIBLE
+    written = feasible or args.write_infeasible
+    if written:
+        best.gains.to_file(out_path, **prov)
+    report.update(out=str(out_path) if written else None, feasible=feasible, status=best.status)
+    if not feasible:
+        keep = "written anyway (--write-infeasible)" if written else "not written (add --write-infeasible to keep it)"
+        print(f"casmm tune: {best.status.splitlines()[0]}; {out_path} {keep}", file=sys.stderr)
+    if args.json:
+        print_json(report, "casmm-tune-1", indent=1)
+    else:
+        head = f"wrote {out_path}" if written else "no gains file written"
+        print(f"{head}: {best.gains.to_dict()}, tau_f = {tf_best * 1e3:.3g} ms (status: {best.status}, "
+              f"train objective {best.objective:.4g}, start {start_J:.4g})")
+        if validate is not None:
+            v = report["validation"]
+            print(f"validation ({validate.name}): tuned {v['J_tuned']:.4g}, start {v['J_start']:.4g}; "
+                  f"train/validation gap {v['gap']:+.4g}")
+        if "baseline" in runs:
+            print(f"derivative-free baseline at equal wall time: objective {runs['baseline'].objective:.4g}")
+    return EXIT_OK if feasible else EXIT_NEGATIVE
+
+
 def _run(args) -> int:
     from casmm.theory import RobotProblem, tune_bound, tune_tracking
 
+    if args.loop == "sampled":
+        return _run_sampled(args)
+    reject_inapplicable(args, SAMPLED_ONLY, "to --loop continuous (sampled only)")
+    if args.method == "lbfgsb":
+        raise CliError("--method lbfgsb: --loop sampled only (the continuous search: slsqp or ipopt)")
+    if args.start is None:
+        args.start = "paper"
     if args.objective == "bound":
         reject_inapplicable(args, TRACKING_ONLY, "to --objective bound (tracking only)")
     for dest, value in TRACKING_DEFAULTS.items():
@@ -100,8 +225,13 @@ def _run(args) -> int:
     # the term's psi_d defaults to the heading at t = 0, the same in both test conditions (Table 5)
     null_space, ns_gains = null_space_from_options(args, args.start, Scenario.paper(1))
     progress = progress_printer("tune", args.quiet)
-    problem = RobotProblem(options=SimOptions(plant=args.plant, substeps=args.substeps), switch_integrator=False,
-                           null_space=null_space, null_space_gains=ns_gains)
+    scenarios = None
+    if args.surface not in (None, "plane"):   # (the paper's plane: the problem as before)
+        from casmm.scenario.sets import scenario_on
+
+        scenarios = [scenario_on(Scenario.paper(c), args.surface) for c in (1, 2)]
+    problem = RobotProblem(scenarios=scenarios, options=SimOptions(plant=args.plant, substeps=args.substeps),
+                           switch_integrator=False, null_space=null_space, null_space_gains=ns_gains)
     if args.objective == "bound":
         res = tune_bound(problem, args.certificate or "analytic", max_peak_torque=args.max_peak_torque,
                          seed=args.seed, time_limit=args.time_limit, progress=progress)
@@ -158,11 +288,15 @@ def add_parser(sub) -> None:
                    help="gains JSON file to write, only when the result is feasible (status ok/certified)")
     p.add_argument("--write-infeasible", action="store_true",
                    help="write --out also when the result is infeasible (the exit status is 4 all the same)")
-    p.add_argument("--start", default="paper", type=gains_spec,
-                   help="starting gains for tracking, and the null-space section's default: 'paper' or a gains file")
+    p.add_argument("--start", default=None, type=gains_spec,
+                   help="starting gains for tracking, and the null-space section's default: 'paper' or a gains file "
+                        "(default paper; --loop sampled: the embedded study's hand-derived gains, k_3 = 200, "
+                        "K_lambda = 1.1, tau_f = 20 ms)")
     p.add_argument("--weights", default=None, help="tracking: JSON weights (>= 0) of rmse_x, rmse_y, rmse_z, "
                                                    "rmse_f, tv, tec (default 1 each)")
-    p.add_argument("--method", default=None, choices=["slsqp", "ipopt"], help="tracking: the optimiser (default slsqp)")
+    p.add_argument("--method", default=None, choices=["slsqp", "ipopt", "lbfgsb"],
+                   help="tracking: the optimiser (default slsqp; --loop sampled: lbfgsb, or slsqp with the worst "
+                        "case in epigraph form)")
     p.add_argument("--time-limit", type=real(0, MAX_TIME_LIMIT_S, unit="seconds"), default=300.0,
                    help="seconds (gradient run; the baseline gets the same; at most a day)")
     p.add_argument("--max-iter", type=whole(1, 10_000), default=None, help="tracking: optimiser iterations (default 20)")
@@ -177,6 +311,34 @@ def add_parser(sub) -> None:
                    help="RK4 sub-steps per 1 ms step of every simulation (default 1; the joint plant's condition 2 "
                         "needs 2 with the paper's gains)")
     add_null_space_option(p, file_option="--start")
+    p.add_argument("--loop", default="continuous", choices=["continuous", "sampled"],
+                   help="continuous: the paper's loop (algebraic force loop, nominal conditions); sampled: the loop "
+                        "that ships (ZOH at the control rate, delayed + filtered force sensor, torque limits), "
+                        "robust over --scenarios, all gains and tau_f free")
+    p.add_argument("--scenarios", default=None, metavar="FILE|PRESET",
+                   help=f"sampled: training scenario set, a JSON/TOML file or {' / '.join(SET_PRESET_NAMES)} "
+                        "(default ship-train)")
+    p.add_argument("--validate-scenarios", default=None, metavar="FILE|PRESET",
+                   help="sampled: scenarios not used in the search; the report gives the train/validation gap")
+    p.add_argument("--rate", type=real(100, 100_000, unit="Hz"), default=None, metavar="HZ",
+                   help="sampled: control rate of every scenario (default each scenario's, 1000 in the presets)")
+    p.add_argument("--delay", type=whole(1, 2), default=None, metavar="D",
+                   help="sampled: force-sensor delay (samples) of every scenario (default each scenario's)")
+    p.add_argument("--surface", default=None, choices=["plane", "tilted", "cylinder"],
+                   help="the wall of every scenario: the paper's plane, or the model's tilted plane / cylinder with "
+                        "Table 3 fitted onto them (default: the paper's plane; sampled: each scenario's own)")
+    p.add_argument("--filter-tau", type=real(0, 1, unit="s"), default=None, metavar="S",
+                   help="sampled: starting sensor filter time constant (default 0.02 s, or the start file's)")
+    p.add_argument("--aggregate", default=None, choices=["lse", "cvar", "mean"],
+                   help="sampled: robust aggregate over the scenarios (default lse, a smooth maximum)")
+    p.add_argument("--horizon", type=whole(2, 10_000_000), default=None, metavar="N",
+                   help="sampled: simulate only the first N samples of each scenario (tests; default all)")
+    p.add_argument("--no-limits", action="store_true", default=None,
+                   help="sampled: no actuator limits in the loop (default: motor limits and wheel traction)")
+    p.add_argument("--max-peak-ratio", type=real(0), default=None,
+                   help="sampled: bound on the smooth peak of commanded torque / limit (default none: the loop clips)")
+    p.add_argument("--no-margin", action="store_true", default=None,
+                   help="sampled: skip the K_lambda x2 gain-margin simulation of accepted iterates")
     p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the random searches (default 0)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object (schema casmm-tune-1)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")

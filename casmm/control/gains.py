@@ -15,6 +15,15 @@ law), and its part of a gains file: a ``"null_space"`` object next to ``"gains"`
 read by :func:`read_null_space` and written by :func:`null_space_to_dict`; :func:`read_gains_file`
 leaves it out of the base law's gains (and keeps it in the provenance).
 
+Gains synthesised on the sampled-data loop (issue 13, ``casmm tune --loop sampled``) assume a
+force sensor and a control rate; the file records them in a versioned ``"sensor"`` object
+(:class:`SensorModel`, :data:`SENSOR_SCHEMA`),
+
+    {"gains": {...}, "sensor": {"schema": "casmm-sensor-1", "delay": 1, "filter_tau": 0.02, "rate": 1000.0}}
+
+read by :func:`read_sensor` (``None`` for files without it: every older file still loads, and
+means "no sensor model assumed").
+
 A file written by casmm carries ``"schema": "casmm-gains-1"`` (:data:`GAINS_SCHEMA`) and
 ``"casmm_version"``; the reader accepts files with them and older files without them, and refuses a
 newer schema. Non-finite numbers in a file or in any JSON casmm prints are the strings ``"NaN"``,
@@ -56,6 +65,10 @@ __all__ = [
     "null_space_to_dict",
     "read_gains_file",
     "read_null_space",
+    "read_sensor",
+    "SENSOR_KEY",
+    "SENSOR_SCHEMA",
+    "SensorModel",
     "split_gains",
 ]
 
@@ -323,7 +336,8 @@ def read_gains_file(path, controller: str = "robust"):
         raise ConfigError(f"gains file {p}: \"gains\" must be a JSON object with keys "
                           f"{', '.join(n for n, _ in GAIN_LAYOUT[controller])}")
     raw = data["gains"] if nested else data
-    raw = decode_nonfinite({k: v for k, v in raw.items() if k not in ("controller", NULL_SPACE_KEY, *STAMP_KEYS)})
+    raw = decode_nonfinite({k: v for k, v in raw.items()
+                            if k not in ("controller", NULL_SPACE_KEY, SENSOR_KEY, *STAMP_KEYS)})
     provenance = decode_nonfinite({k: v for k, v in data.items() if k != "gains"}) if nested else {}
     try:
         return cls.from_dict(raw, source=f"gains file {p}"), provenance
@@ -432,6 +446,74 @@ def null_space_to_dict(mode: str, gains: NullSpaceGains | None = None) -> dict:
     if not isinstance(gains, NullSpaceGains):
         raise ConfigError(f"null-space gains: expected NullSpaceGains, got {type(gains).__name__}")
     return {"mode": mode, **{name: float(getattr(gains, name)) for name, _ in NULL_SPACE_LAYOUT}}
+
+
+#: Key of the sensor model in a gains file, and the schema of that object.
+SENSOR_KEY = "sensor"
+SENSOR_SCHEMA = "casmm-sensor-1"
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """The force sensor and control rate a gain set assumes (the ``"sensor"`` object of a gains file).
+
+    Parameters
+    ----------
+    delay : int
+        Force-measurement delay in samples (>= 1: a causal sensor).
+    filter_tau : float or None
+        First-order filter time constant in the firmware (s), or None (a pure delay).
+    rate : float
+        Control rate (Hz).
+    noise_std : float
+        Force noise standard deviation the gains were checked with (N).
+    """
+
+    delay: int = 1
+    filter_tau: float | None = None
+    rate: float = 1000.0
+    noise_std: float = 0.0
+
+    def __post_init__(self):
+        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or not 1 <= self.delay <= 5:
+            raise ConfigError(f"sensor.delay: expected an integer number of samples in [1, 5], got {self.delay!r}")
+        if self.filter_tau is not None:
+            object.__setattr__(self, "filter_tau", as_number("sensor.filter_tau (s)", self.filter_tau, positive=True))
+        object.__setattr__(self, "rate", as_number("sensor.rate (Hz)", self.rate, positive=True))
+        nz = as_number("sensor.noise_std (N)", self.noise_std)
+        if nz < 0:
+            raise ConfigError(f"sensor.noise_std (N): must be >= 0, got {nz}")
+        object.__setattr__(self, "noise_std", nz)
+
+    def to_dict(self) -> dict:
+        return {"schema": SENSOR_SCHEMA, "delay": self.delay, "filter_tau": self.filter_tau, "rate": self.rate,
+                "noise_std": self.noise_std}
+
+    @classmethod
+    def from_dict(cls, data, source: str = "sensor") -> "SensorModel":
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a JSON object with delay, filter_tau, rate")
+        schema = data.get("schema", SENSOR_SCHEMA)
+        name, _, version = schema.rpartition("-") if isinstance(schema, str) else ("", "", "")
+        if name != SENSOR_SCHEMA.rpartition("-")[0] or not version.isdigit():
+            raise ConfigError(f"{source}.schema: {schema!r} is not a casmm sensor model; expected {SENSOR_SCHEMA!r}")
+        if int(version) > int(SENSOR_SCHEMA.rpartition("-")[2]):
+            raise ConfigError(f"{source}.schema: {schema!r} is newer than this casmm reads ({SENSOR_SCHEMA!r})")
+        unknown = sorted(set(data) - {"schema", "delay", "filter_tau", "rate", "noise_std"})
+        if unknown:
+            raise ConfigError(f"{source}: unknown key(s) {unknown}; expected delay, filter_tau, rate, noise_std")
+        try:
+            return cls(**{k: v for k, v in data.items() if k != "schema"})
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+def read_sensor(path) -> SensorModel | None:
+    """The sensor model of a gains file (:class:`SensorModel`), or None when the file has none."""
+    p, data = _read_json(path)
+    if SENSOR_KEY not in data:
+        return None
+    return SensorModel.from_dict(decode_nonfinite(data[SENSOR_KEY]), f"gains file {p}: {SENSOR_KEY}")
 
 
 def load_gains(spec, controller: str = "robust"):

@@ -32,7 +32,10 @@ O(dt_c) on a state whose derivative is the position error).
 
 Force measurement (:data:`ENGINE_FORCE_MEASUREMENTS`, words of :data:`casmm.modes.FORCE_MEASUREMENTS`):
 ``delayed`` gives the controller the contact force of the previous engine step (what a sampled
-sensor can deliver); ``algebraic`` solves ``lam = Lambda(tau(lam))`` within the step
+sensor can deliver), through the firmware's first-order filter when ``filter_tau`` is set
+(``m_k = (1 - beta) m_{k-1} + beta lambda_{k-1}``, ``beta = 1 - exp(-dt_c / filter_tau)``, the
+sensor model of :class:`casmm.loop.SampledLoop` and of a gains file's ``"sensor"`` section);
+``algebraic`` solves ``lam = Lambda(tau(lam))`` within the step
 (:mod:`casmm.engine.force_loop`), as the paper's Simulink model and ClosedLoop's default do.
 """
 
@@ -100,6 +103,8 @@ class EngineOptions:
         is 65 % of the static traction limit ``mu N r_w = 1.0 * 42 N * 0.11 m = 4.6 N m`` (the
         rest is margin for load transfer); 10 N m on the arm is ~9x link 2's gravity torque and
         keeps the reaction on the platform below its tipping moment. None: no saturation.
+    filter_tau : float or None
+        First-order force filter time constant (s) behind the ``delayed`` measurement; None: none.
     noise_q, noise_nu, noise_force : float
         Standard deviations of white Gaussian measurement noise on q (m, rad), nu (rad/s) and
         the force (N); ``seed`` seeds it.
@@ -124,6 +129,7 @@ class EngineOptions:
     noise_nu: float = 0.0
     noise_force: float = 0.0
     seed: int = 0
+    filter_tau: float | None = None
     disturbance: bool = True
     mass_model: str = "compensated"
     cascade: CascadeSettings = field(default_factory=CascadeSettings)
@@ -150,6 +156,11 @@ class EngineOptions:
             object.__setattr__(self, "torque_limit", lim)
         for name in ("noise_q", "noise_nu", "noise_force"):
             check_number(f"EngineOptions.{name}", getattr(self, name), allow_zero=True)
+        if self.filter_tau is not None:
+            check_number("EngineOptions.filter_tau", self.filter_tau)
+            if self.force_measurement != "delayed":
+                raise ConfigError("EngineOptions.filter_tau: a force filter needs force_measurement='delayed' "
+                                  "(the algebraic loop has no sensor)")
         if not isinstance(self.cascade, CascadeSettings):
             raise ConfigError(f"EngineOptions.cascade: expected a CascadeSettings, got {self.cascade!r}")
         object.__setattr__(self, "scene", tuple(tuple(kv) for kv in self.scene))
@@ -159,6 +170,8 @@ class EngineOptions:
         out = {k: getattr(self, k) for k in ("mode", "control_substeps", "engine_substeps", "force_measurement",
                                              "force_source", "torque_limit", "noise_q", "noise_nu", "noise_force",
                                              "seed", "disturbance", "mass_model")}
+        if self.filter_tau is not None:    # (None: the record as before)
+            out["filter_tau"] = self.filter_tau
         out["cascade"] = self.cascade.__dict__.copy() if self.mode == "cascade" else None
         out["scene"] = dict(self.scene)
         return out
@@ -305,6 +318,7 @@ class _Run:
     e0: np.ndarray
     cascade: CascadeState
     lam_last: float = 0.0
+    lam_filt: float = 0.0
     theta_prev: float | None = None
     turns: float = 0.0
 
@@ -484,6 +498,9 @@ class EngineLoop:
                 lam += run.rng.normal(0.0, opts.noise_force)
         else:
             lam = run.lam_last + (run.rng.normal(0.0, opts.noise_force) if opts.noise_force else 0.0)
+            if opts.filter_tau is not None:
+                beta = 1.0 - np.exp(-self.dt_control / opts.filter_tau)
+                run.lam_filt = lam = (1.0 - beta) * run.lam_filt + beta * lam
             split = AffineInForce.constant(*run.ctl(t, *args, lam, contact, run.g, run.p_nom))
         return lam, iters, split
 

@@ -47,6 +47,22 @@ study and the tests use the very same objects:
     ``SampledLoop.horizon_function`` maps it over the scenario with
     ``mapaccum``. Its outputs ``y`` are :data:`~casmm.loop.signals.LOOP_OUTPUTS`.
 
+Hardware additions (issue 13), each off by default so the step above is unchanged (the same
+Function, bit for bit):
+
+* ``limits`` (:class:`ActuatorLimits`): the commanded torque is clipped per joint,
+  ``tau = min(max(tau_cmd, -tau_lim), tau_lim)``, before the plant step and before it is logged
+  as ``tau``; the step gets a third output ``tau_cmd`` (the law's unclipped torque). The clip is
+  a hard ``fmin``/``fmax`` in the simulation, and CasADi's AD differentiates it by its
+  subgradient (1 inside the limits, 0 where clipped): a saturated sample passes no gradient to
+  the gains, the exact derivative of the simulated loop everywhere except on the measure-zero
+  set where ``|tau_cmd| = tau_lim``.
+* ``force_noise=True``: an extra input ``noise`` (one number per sample, a row of the horizon)
+  is added to the force sample entering the sensor filter, ``m(k) = (1 - beta) m(k-1) + beta
+  (lambda_h(k-d) + n(k))``; :meth:`SampledLoop.inputs` draws it seeded (``noise_std``, ``seed``).
+* ``filter_input=True``: the filter coefficient ``beta`` is the runtime input ``beta`` instead
+  of a constant of the Function, so a search can move ``tau_f`` with exact gradients.
+
 Bad settings raise :class:`~casmm.errors.ConfigError` naming the option.
 """
 
@@ -55,6 +71,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -74,7 +91,7 @@ from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, lazy_trajectory_function, trajectory_function, true_plant
 
 __all__ = ["plant_step_function", "plant_measure_function", "compliant_wall_force", "SampledLoop", "LOOP_OUTPUTS",
-           "CONTACT_MODELS", "MAX_DELAY", "result_from_arrays"]
+           "CONTACT_MODELS", "MAX_DELAY", "result_from_arrays", "ActuatorLimits", "filter_beta_of"]
 
 #: Contact models of the sampled loop (:data:`casmm.modes.CONTACT_MODES`; ``"rigid"`` is accepted
 #: for ``"scheduled"``, :data:`casmm.modes.CONTACT_ALIASES`).
@@ -87,6 +104,96 @@ MAX_DELAY = 5
 RUN_CHUNK = 12_000
 
 _NP = len(PARAM_NAMES)
+
+#: The engine scene's caster distance ahead of the COG (m), ``casmm.engine.scene.CASTER_X``
+#: (the loop layer cannot import the engine; tests/loop/test_sampled_limits.py checks they agree).
+CASTER_X = 0.20
+
+
+def filter_beta_of(dt: float, filter_tau: float | None) -> float:
+    """``beta = 1 - exp(-dt / tau_f)`` of the sensor filter (1 without filter: a pure delay)."""
+    return 1.0 if filter_tau is None else 1.0 - math.exp(-dt / filter_tau)
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Per-joint torque limits of the loop that ships, ``[tau_L, tau_R, tau_1, tau_2]`` (N m).
+
+    ``tau_max`` are the motors' limits (default the engine's ``EngineOptions.torque_limit``: 3 N m
+    per wheel, 65 % of traction, and 10 N m per arm joint, docs/engine.md); a wheel's torque is
+    further limited by traction,
+    ``mu N r_w``, the largest torque the floor transmits before the wheel slips (the engine scene's
+    Coulomb wheel-floor contact, ``casmm.engine.scene`` ``floor_friction``). ``normal_load`` is
+    each driven wheel's static share of the weight (N); :meth:`from_params` computes it from the
+    model's masses. :attr:`tau_lim` is what the loop clips to.
+
+    Parameters
+    ----------
+    tau_max : tuple of 4 floats
+        Motor torque limits (N m, > 0; ``inf`` for none).
+    mu : float
+        Wheel-floor friction coefficient (> 0; the engine scene's ``floor_friction`` is 1.0).
+    normal_load : float
+        Static normal force on each driven wheel (N, > 0).
+    r_w : float
+        Wheel radius (m).
+    """
+
+    tau_max: tuple = (3.0, 3.0, 10.0, 10.0)
+    mu: float = 1.0
+    normal_load: float = 39.66
+    r_w: float = 0.11
+
+    def __post_init__(self):
+        tm = tuple(self.tau_max) if isinstance(self.tau_max, (tuple, list, np.ndarray)) else ()
+        if len(tm) != 4 or not all(isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)
+                                   and not math.isnan(float(v)) and float(v) > 0 for v in tm):
+            raise ConfigError(f"ActuatorLimits.tau_max: expected 4 torque limits > 0 (N m) for "
+                              f"[tau_L, tau_R, tau_1, tau_2], got {self.tau_max!r}")
+        object.__setattr__(self, "tau_max", tuple(float(v) for v in tm))
+        for name in ("mu", "normal_load", "r_w"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"ActuatorLimits.{name}: expected a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def from_params(cls, params: RobotParams | None = None, tau_max=(3.0, 3.0, 10.0, 10.0), mu: float = 1.0,
+                    caster_x: float = CASTER_X) -> "ActuatorLimits":
+        """Limits with the wheels' normal load from the model's masses.
+
+        The whole robot's weight ``(m_p + m_1 + m_2 + m_sensor) g`` rests on the axle (``d``
+        behind the COG) and the caster (``caster_x`` ahead): the two driven wheels carry
+        ``caster_x / (d + caster_x)`` of it, half each (the arm moves the COM by < 1 cm, neglected).
+        """
+        p = params or RobotParams.paper()
+        weight = (p.m_p + p.m_1 + p.m_2 + p.m_sensor) * p.g
+        return cls(tau_max=tuple(tau_max), mu=mu, normal_load=0.5 * weight * caster_x / (p.d + caster_x), r_w=p.r_w)
+
+    @property
+    def traction(self) -> float:
+        """``mu N r_w``: the largest wheel torque the floor transmits (N m)."""
+        return self.mu * self.normal_load * self.r_w
+
+    @property
+    def tau_lim(self) -> np.ndarray:
+        """The clip of each torque: the motor limit, and for the wheels the traction limit too."""
+        t = np.array(self.tau_max)
+        t[0:2] = np.minimum(t[0:2], self.traction)
+        return t
+
+    def to_dict(self) -> dict:
+        return {"tau_max": list(self.tau_max), "mu": self.mu, "normal_load": self.normal_load, "r_w": self.r_w,
+                "traction": self.traction, "tau_lim": self.tau_lim.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ActuatorLimits":
+        if not isinstance(data, dict):
+            raise ConfigError(f"limits: expected an object with tau_max, mu, normal_load, r_w, got {data!r}")
+        unknown = set(data) - {"tau_max", "mu", "normal_load", "r_w", "traction", "tau_lim"}
+        if unknown:
+            raise ConfigError(f"limits: unknown key(s) {sorted(unknown)}; expected tau_max, mu, normal_load, r_w")
+        return cls(**{k: data[k] for k in ("tau_max", "mu", "normal_load", "r_w") if k in data})
 
 
 # --------------------------------------------------------------------------------------------- plant
@@ -237,6 +344,14 @@ class SampledLoop:
         Nominal parameters (controller's model, base of the true plant).
     baumgarte : float
         Constraint stabilisation rate (1/s).
+    limits : ActuatorLimits, optional
+        Torque saturation inside the loop (module docstring); needs ``delay >= 1`` or the compliant
+        wall (the exact algebraic force loop assumes a torque affine in the force).
+    force_noise : bool
+        Add the per-sample input ``noise`` (N) to the force sensor; needs ``delay >= 1``.
+    filter_input : bool
+        The filter coefficient ``beta`` is a runtime input (``filter_tau`` is then its default
+        value in :meth:`inputs`); needs ``delay >= 1``.
 
     Raises
     ------
@@ -246,7 +361,8 @@ class SampledLoop:
 
     def __init__(self, controller: Controller, scenario: Scenario, *, plant: str = "task", dt: float | None = None,
                  substeps: int = 1, delay: int = 0, filter_tau: float | None = None, contact: str = "scheduled",
-                 params: RobotParams | None = None, baumgarte: float = 20.0):
+                 params: RobotParams | None = None, baumgarte: float = 20.0, limits: ActuatorLimits | None = None,
+                 force_noise: bool = False, filter_input: bool = False):
         check_controller(controller)
         check_scenario(scenario)
         contact = _check_plant(plant, contact, substeps)
@@ -258,6 +374,16 @@ class SampledLoop:
             if delay == 0:
                 raise ConfigError("filter_tau: a sensor filter needs delay >= 1 (a filtered algebraic loop is "
                                   "not modelled)")
+        if limits is not None and not isinstance(limits, ActuatorLimits):
+            raise ConfigError(f"limits: expected an ActuatorLimits or None, got {type(limits).__name__}")
+        if limits is not None and delay == 0 and contact == "scheduled":
+            raise ConfigError("limits: torque saturation needs delay >= 1 or the compliant wall (the exact "
+                              "algebraic force loop with a rigid wall assumes a torque affine in the force)")
+        for name, on in (("force_noise", force_noise), ("filter_input", filter_input)):
+            if not isinstance(on, bool):
+                raise ConfigError(f"{name}: expected True or False, got {on!r}")
+            if on and delay == 0:
+                raise ConfigError(f"{name}: needs a sampled force sensor, delay >= 1")
         dt = scenario.dt if dt is None else dt
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"dt: expected a sample period > 0 (s), got {dt!r}")
@@ -269,6 +395,8 @@ class SampledLoop:
         self.delay, self.filter_tau, self.contact = int(delay), filter_tau, contact
         self.params = params or RobotParams.paper()
         self.baumgarte = float(baumgarte)
+        self.limits, self.force_noise, self.filter_input = limits, force_noise, filter_input
+        self.extra_inputs = (["noise"] if force_noise else []) + (["beta"] if filter_input else [])
         self.ctrl = controller_step_function(controller, scenario)
         self.plant_step = plant_step_function(plant, scenario, substeps, contact, baumgarte)
         parts = _plant_parts(plant, scenario.surface, contact, self.baumgarte)
@@ -298,6 +426,7 @@ class SampledLoop:
         X, T, DT = ca.MX.sym("x", self.n_x), ca.MX.sym("t"), ca.MX.sym("dt")
         G, PC, PP, SC = input_symbols(ca.MX.sym, self.controller.n_g)
         W = ca.MX.sym("wall", 2)
+        NOISE, BETA = ca.MX.sym("noise"), ca.MX.sym("beta")
         xpf, e0 = X[0:nxp], X[nxp:nxp + nxc]
         flag = xpf[npl]
         q, nu, X_T = measure(xpf, PP)
@@ -309,8 +438,15 @@ class SampledLoop:
             s = X[nxp + nxc:]
             m_prev, buf = s[0], s[1:]
             beta = 1 if self.filter_tau is None else 1 - ca.exp(-DT / self.filter_tau)
-            lam_meas = (1 - beta) * m_prev + beta * buf[d - 1]
+            if self.filter_input:
+                beta = BETA
+            sample = buf[d - 1] + NOISE if self.force_noise else buf[d - 1]
+            lam_meas = (1 - beta) * m_prev + beta * sample
         tau, e0_next, lam_c = self.ctrl(q, nu, lam_meas, T, DT, e0, G, PC)
+        tau_cmd = tau
+        if self.limits is not None:
+            lim = ca.DM(self.limits.tau_lim)
+            tau = ca.fmin(ca.fmax(tau_cmd, -lim), lim)
         xpf_next, lam_h, gap_end, vn_end = self.plant_step(xpf, tau, T, DT, PP, SC, W)
         if d > 0:
             sensor_next = ca.vertcat(lam_meas, lam_h, *([buf[0:d - 1]] if d > 1 else []))
@@ -324,8 +460,13 @@ class SampledLoop:
                 "gap_end": gap_end, "vn_end": vn_end}
         y = ca.vertcat(*[outs[k] for k, _ in LOOP_OUTPUTS])
         x_next = ca.vertcat(xpf_next, e0_next, sensor_next)
-        return ca.Function("casmm_loop_step", [X, T, DT, G, PC, PP, SC, W], [x_next, y],
-                           ["x", "t", "dt", "g", "p_ctrl", "p_plant", "scales", "wall"], ["x_next", "y"])
+        extra = {"noise": NOISE, "beta": BETA}
+        ins = [X, T, DT, G, PC, PP, SC, W] + [extra[k] for k in self.extra_inputs]
+        names = ["x", "t", "dt", "g", "p_ctrl", "p_plant", "scales", "wall"] + self.extra_inputs
+        outs, out_names = [x_next, y], ["x_next", "y"]
+        if self.limits is not None:
+            outs, out_names = outs + [tau_cmd], out_names + ["tau_cmd"]
+        return ca.Function("casmm_loop_step", ins, outs, names, out_names)
 
     # ---------------------------------------------------------------- running
     def initial_state(self, params: RobotParams | None = None) -> np.ndarray:
@@ -336,11 +477,26 @@ class SampledLoop:
         return np.r_[xp0, 0.0, self.controller.initial_state(), np.zeros(self.n_sensor)]
 
     def inputs(self, gains=None, scales=None, wall=(0.0, 0.0), params_ctrl: RobotParams | None = None,
-               params_plant: RobotParams | None = None) -> dict:
-        """Numeric inputs of :attr:`step` besides ``x, t`` (defaults: scenario scales, nominal params)."""
-        return {"dt": self.dt,
-                **pack_inputs(self.controller, self.scenario, self.params, gains, params_ctrl, params_plant, scales),
-                "wall": np.asarray(wall, dtype=float).reshape(2)}
+               params_plant: RobotParams | None = None, noise_std: float = 0.0, seed: int = 0,
+               n_steps: int | None = None, filter_tau: float | None = None) -> dict:
+        """Numeric inputs of :attr:`step` besides ``x, t`` (defaults: scenario scales, nominal params).
+
+        With ``force_noise``, ``"noise"`` is ``noise_std`` times seeded standard normal draws, one
+        per sample of ``n_steps`` (default the scenario), zero for ``noise_std = 0``; with
+        ``filter_input``, ``"beta"`` is that of ``filter_tau`` (default the loop's).
+        """
+        out = {"dt": self.dt,
+               **pack_inputs(self.controller, self.scenario, self.params, gains, params_ctrl, params_plant, scales),
+               "wall": np.asarray(wall, dtype=float).reshape(2)}
+        if self.force_noise:
+            n = self.n_steps if n_steps is None else int(n_steps)
+            if not (isinstance(noise_std, (int, float)) and math.isfinite(noise_std) and noise_std >= 0):
+                raise ConfigError(f"noise_std: expected a standard deviation >= 0 (N), got {noise_std!r}")
+            out["noise"] = (noise_std * np.random.default_rng(seed).standard_normal(n) if noise_std
+                            else np.zeros(n))
+        if self.filter_input:
+            out["beta"] = filter_beta_of(self.dt, self.filter_tau if filter_tau is None else filter_tau)
+        return out
 
     def horizon_function(self, n_steps: int | None = None, backend: str = "vm") -> ca.Function:
         """``step.mapaccum`` over ``n_steps`` (default the scenario); ``compiled`` maps the compiled step."""
@@ -353,7 +509,8 @@ class SampledLoop:
         return self._horizons[key]
 
     def run(self, backend: str = "vm", gains=None, scales=None, wall=(0.0, 0.0), n_steps: int | None = None,
-            t0: float = 0.0, x0=None, check: bool = True) -> SimResult:
+            t0: float = 0.0, x0=None, check: bool = True, params_plant: RobotParams | None = None,
+            noise_std: float = 0.0, seed: int = 0, filter_tau: float | None = None) -> SimResult:
         """Run the loop and return a :class:`~casmm.loop.continuous.SimResult` (metrics as for ClosedLoop).
 
         ``check=False`` returns diverged runs too (``provenance["diverged_at"]``
@@ -365,7 +522,8 @@ class SampledLoop:
             With ``check=True``, if the run blew up (a ``FloatingPointError``).
         """
         n = self.n_steps if n_steps is None else int(n_steps)
-        inp = self.inputs(gains, scales, wall)
+        inp = self.inputs(gains, scales, wall, params_plant=params_plant, noise_std=noise_std, seed=seed, n_steps=n,
+                          filter_tau=filter_tau)
         x0 = self.initial_state() if x0 is None else np.asarray(x0, dtype=float)
         tic = time.perf_counter()
         X, Y = self.simulate(x0, n, inp, t0, backend)
@@ -391,8 +549,10 @@ class SampledLoop:
         for start in range(0, n_steps, RUN_CHUNK):
             m = min(RUN_CHUNK, n_steps - start)
             t = t0 + (start + np.arange(m))[None, :] * self.dt  # the same doubles as one arange(n) * dt
+            extra = [np.asarray(inp[k])[None, start:start + m] if k == "noise" else inp[k]
+                     for k in self.extra_inputs]
             Xn, Y = self.horizon_function(m, backend)(x, t, inp["dt"], inp["g"], inp["p_ctrl"], inp["p_plant"],
-                                                      inp["scales"], inp["wall"])
+                                                      inp["scales"], inp["wall"], *extra)[0:2]
             Xs.append(np.asarray(Xn).T)
             Ys.append(np.asarray(Y).T)
             x = Xs[-1][-1]
@@ -405,9 +565,14 @@ class SampledLoop:
 
     def describe(self) -> dict:
         """The loop's settings (recorded in a run's provenance)."""
-        return {"controller": self.controller.name, "scenario": self.scenario.name, "plant": self.plant_name,
-                "dt": self.dt, "substeps": self.substeps, "delay": self.delay, "filter_tau": self.filter_tau,
-                "contact": self.contact, "baumgarte": self.baumgarte}
+        out = {"controller": self.controller.name, "scenario": self.scenario.name, "plant": self.plant_name,
+               "dt": self.dt, "substeps": self.substeps, "delay": self.delay, "filter_tau": self.filter_tau,
+               "contact": self.contact, "baumgarte": self.baumgarte}
+        if self.limits is not None:   # (off: the record as before)
+            out["limits"] = self.limits.to_dict()
+        if self.extra_inputs:
+            out["extra_inputs"] = list(self.extra_inputs)
+        return out
 
     def describe_short(self) -> str:
         """One line naming the loop's settings (for messages)."""

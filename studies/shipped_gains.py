@@ -1,0 +1,276 @@
+"""Shipping report: gains synthesised on the loop that ships, checked in casmm, MuJoCo and the exported C.
+
+Writes ``results/shipped_gains.json`` — a gains file (``casmm engine --gains`` reads it) whose
+``"sensor"`` section is the force-sensor model and control rate the gains assume, with the
+report's numbers under ``"report"`` — and ``results/shipped_gains.md``.
+
+1. Synthesis: :func:`casmm.theory.synthesis.sampled.tune_sampled` on the ``ship-train`` scenario
+   set (L-BFGS-B with exact gradients through the sampled loop, and Nelder-Mead at the same wall
+   time), started from the embedded study's hand-derived gains (k_3 = 200, K_lambda = 1.1, 20 ms
+   filter), ``--max-iter`` iterations (what binds, so the shipped gains do not depend on the
+   machine's speed; ``--time-limit`` is a cap). The baseline is wall-time limited, so its numbers
+   (and every wall time) are not reproducible bit for bit.
+2. casmm's sampled loop, every scenario of ``ship-train`` and ``ship-validate``: the shipped
+   gains, the hand gains and Table 5 (with the hand filter), metrics and the robust objective.
+3. MuJoCo (``casmm.engine``): torque and cascade modes, conditions 1 and 2, the full 12 s with the
+   one-sample-delayed force through each design's filter, at 1 kHz.
+4. The C export with the shipped gains and the filter inside the exported loop step
+   (``casmm.export.export(..., delay=1, filter_tau=tau_f, build=True)``) and its ``make check``.
+
+Resumable: every finished piece is a row of a :class:`casmm.store.RowStore` (``--rows``, stamped
+with the sources it depends on), so a rerun recomputes only what is missing or stale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from casmm.control import make_controller
+from casmm.control.gains import Gains, SensorModel
+from casmm.engine.loop import EngineLoop, EngineOptions
+from casmm.scenario import Scenario
+from casmm.scenario.sets import ScenarioSet
+from casmm.store import RowStore, atomic_write_text, cache_dir, configure_progress_log, digest, source_digest
+from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SampledProblem, SampledSetup,
+                                            tune_sampled)
+
+ROOT = Path(__file__).resolve().parents[1]
+LOG = logging.getLogger("casmm.studies.shipped_gains")
+#: What the rows depend on (a change to any of these recomputes them).
+SOURCES = ("casmm/loop", "casmm/control", "casmm/model", "casmm/scenario", "casmm/engine", "casmm/export",
+           "casmm/theory/synthesis", "studies/shipped_gains.py")
+#: The issue's targets (1-sample delayed sensor at 1 kHz, engine torque and cascade, conditions 1 and 2).
+TARGET_RMSE_P = 0.02
+TARGET_RMSE_F = 0.5
+ENGINE_KEYS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "peak_tau")
+
+
+def _say(msg: str) -> None:
+    LOG.info(msg)
+
+
+def _design(name, gains: Gains, filter_tau):
+    return {"name": name, "gains": gains, "filter_tau": filter_tau}
+
+
+def tune_row(rows, problem, time_limit, max_iter) -> dict:
+    """The synthesis (cached): shipped gains, tau_f, objective, both searches' records."""
+    key = digest("tune", problem.describe(), time_limit, max_iter, length=24)
+    row = rows.get(key)
+    if row is not None:
+        return row
+    out = tune_sampled(problem, time_limit=time_limit, max_iter=max_iter, baseline=True, progress=_say)
+    g, b = out["gradient"], out["baseline"]
+    row = {"key": key, "section": "tune",
+           "gradient": {"gains": g.gains.to_dict(), "filter_tau": g.provenance["filter_tau"], "J": g.objective,
+                        "J_start": g.provenance["J_start"], "status": g.status, "wall_s": g.wall_s,
+                        "n_iterations": len(g.history) - 1, "rejected": len(g.provenance["rejected_iterates"])},
+           "baseline": {"gains": b.gains.to_dict(), "filter_tau": b.provenance["filter_tau"], "J": b.objective,
+                        "status": b.status, "wall_s": b.wall_s, "n_evaluations": b.provenance["n_evaluations"]}}
+    return rows.add(row)
+
+
+def sampled_row(rows, problem: SampledProblem, design) -> dict:
+    """Every scenario of ``problem`` with ``design`` in casmm's sampled loop (cached)."""
+    key = digest("sampled", problem.describe(), design["gains"].to_dict(), design["filter_tau"], length=24)
+    row = rows.get(key)
+    if row is not None:
+        return row
+    tic = time.perf_counter()
+    with np.errstate(all="ignore"):
+        ev = problem.evaluate(design["gains"], design["filter_tau"], margin=True)
+        J = problem.robust_value(design["gains"], design["filter_tau"])
+    row = {"key": key, "section": "sampled", "design": design["name"], "set": problem.scenarios.name,
+           "evaluation": ev, "objective": J, "wall_s": time.perf_counter() - tic}
+    _say(f"  sampled {design['name']:10s} on {problem.scenarios.name}: J = {J['J']:.4g} "
+         f"{'refused: ' + ev['refused'] if ev['refused'] else ''}")
+    return rows.add(row)
+
+
+def engine_row(rows, design, mode, condition) -> dict:
+    """One MuJoCo run: ``mode``, the condition, delayed force through the design's filter, 1 kHz (cached)."""
+    key = digest("engine", design["gains"].to_dict(), design["filter_tau"], mode, condition, length=24)
+    row = rows.get(key)
+    if row is not None:
+        return row
+    opts = EngineOptions(mode=mode, force_measurement="delayed", filter_tau=design["filter_tau"])
+    tic = time.perf_counter()
+    with np.errstate(all="ignore"):
+        res = EngineLoop(make_controller("robust", design["gains"]), Scenario.paper(condition), opts).run(
+            raise_on_failure=False)
+    m = res.metrics() if res.duration > 0.5 else {}
+    row = {"key": key, "section": "engine", "design": design["name"], "mode": mode, "condition": condition,
+           "failure": res.failure, "duration": res.duration,
+           "metrics": {k: float(m[k]) for k in ENGINE_KEYS if k in m}, "wall_s": time.perf_counter() - tic}
+    _say(f"  engine {design['name']:10s} {mode:7s} c{condition}: "
+         f"{'full 12 s' if res.failure is None else 'failed at %.2f s (%s)' % (res.duration, res.failure)}")
+    return rows.add(row)
+
+
+def export_row(rows, design, build_dir: Path) -> dict:
+    """The C export of the design (delay 1, its filter inside the exported loop step), built and ``make check``ed."""
+    from casmm.export import export
+
+    key = digest("export", design["gains"].to_dict(), design["filter_tau"], length=24)
+    row = rows.get(key)
+    if row is not None:
+        return row
+    if shutil.which("make") is None or shutil.which("cc") is None and shutil.which("gcc") is None:
+        return {"key": key, "section": "export", "skipped": "no make / C compiler"}
+    folder = build_dir / "shipped_export"
+    tic = time.perf_counter()
+    res = export(folder, gains=design["gains"], delay=1, filter_tau=design["filter_tau"], build=True)
+    check = subprocess.run(["make", "-s", "-C", str(folder), "check"], capture_output=True, text=True,
+                           stdin=subprocess.DEVNULL)
+    man = res.manifest
+    row = {"key": key, "section": "export", "check_returncode": check.returncode,   # (the folder is temporary)
+           "check_log": (check.stdout + check.stderr).strip()[-2000:],
+           "force_measurement": man.get("force_measurement"),
+           "reference_metrics": man.get("closed_loop", {}).get("reference_metrics_python"),
+           "wall_s": time.perf_counter() - tic}
+    _say(f"  export: make check {'passed' if check.returncode == 0 else 'FAILED'}")
+    return rows.add(row)
+
+
+# --------------------------------------------------------------------------------------------- report
+def _f(v, spec=".4g"):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return format(v, spec)
+
+
+def _tv(m):
+    return sum(m.get(k, float("nan")) for k in ("tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2"))
+
+
+def report(tune, designs, sampled, engine, exp, wall_s) -> str:
+    g, b = tune["gradient"], tune["baseline"]
+    ship = designs[0]
+    L = ["# Shipped gains: synthesis on the sampled-data loop", "",
+         "Generated by `studies/shipped_gains.py` (issue 13); do not edit. Gains file: `results/shipped_gains.json` "
+         "(its `\"sensor\"` section is the sensor model below; `casmm engine --force-measurement delayed --gains "
+         "results/shipped_gains.json` uses its filter).", "",
+         "## The gains and the sensor model they assume", "",
+         f"* k = {', '.join(_f(v) for v in ship['gains'].k)}; "
+         f"alpha1 = {', '.join(_f(v) for v in ship['gains'].alpha1)}; "
+         f"alpha2 = {', '.join(_f(v) for v in ship['gains'].alpha2)}; K_λ = {_f(ship['gains'].K_lambda[0])}",
+         f"* force sensor: delay 1 sample, first-order filter tau_f = {_f(ship['filter_tau'] * 1e3)} ms; "
+         "control rate 1000 Hz (ZOH), torque limits 3 / 3 / 10 / 10 N m (wheels also by traction mu N r_w).",
+         "* Search (simulated): L-BFGS-B with exact gradients (CasADi reverse AD through the sampled loop's mapaccum) "
+         f"on `ship-train`, the log-sum-exp worst case of the per-scenario objective normalised by the hand gains "
+         f"(hand gains = 6 per scenario): {_f(g['J_start'])} -> {_f(g['J'])} in {_f(g['wall_s'], '.0f')} s "
+         f"({g['n_iterations']} iterations; {g['rejected']} better iterates refused by the simulation checks). "
+         f"Nelder-Mead at the same wall time ({b['n_evaluations']} evaluations): {_f(b['J'])} "
+         f"({'the gradient search is better' if g['J'] < b['J'] else 'the baseline is as good or better'}).",
+         "", "## casmm's sampled loop, every scenario", "",
+         "Objective: the robust value on the set (lower is better; the hand gains score the log-sum-exp of 6 per "
+         "scenario). `refused`: diverged, chattering at the torque limits, or not surviving 2 x K_λ.", "",
+         "| design | set | objective | refused | mean RMSE_p x / y / z (m) | worst RMSE_p x | mean RMSE_f (N) | "
+         "worst RMSE_f | mean TV_τ (N m) |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in sampled:
+        ev = r["evaluation"]
+        L.append(f"| {r['design']} | {r['set']} | {_f(r['objective']['J'])} | {ev['refused'][:70] or 'no'} | "
+                 f"{_f(ev.get('rmse_x'))} / {_f(ev.get('rmse_y'))} / {_f(ev.get('rmse_z'))} | "
+                 f"{_f(ev.get('worst_rmse_x'))} | {_f(ev.get('rmse_f'))} | {_f(ev.get('worst_rmse_f'))} | "
+                 f"{_f(ev.get('tv'))} |")
+    val = {r["design"]: r for r in sampled if r["set"] == "ship-validate"}
+    L += ["", "Per scenario (validation set, objective per scenario):", "",
+          "| scenario | " + " | ".join(d["name"] for d in designs) + " |", "|---|" + "---|" * len(designs)]
+    names = list(val[designs[0]["name"]]["objective"]["per_scenario"])
+    for n in names:
+        L.append(f"| {n} | " + " | ".join(_f(val[d["name"]]["objective"]["per_scenario"].get(n)) for d in designs)
+                 + " |")
+    L += ["", "## MuJoCo: one-sample-delayed force through the filter, 1 kHz, 12 s", "",
+          f"Targets (issue 13): full 12 s, RMSE_p <= {TARGET_RMSE_P} m per axis, RMSE_f <= {TARGET_RMSE_F} N.", "",
+          "| design | mode | cond. | ran | RMSE_p x / y / z (m) | RMSE_f (N) | TV_τ total (N m) | meets targets |",
+          "|---|---|---|---|---|---|---|---|"]
+    for r in engine:
+        m = r["metrics"]
+        ok = r["failure"] is None and all(m.get(k, 1) <= TARGET_RMSE_P for k in ("rmse_x", "rmse_y", "rmse_z")) \
+            and m.get("rmse_f", 1) <= TARGET_RMSE_F
+        ran = "12 s" if r["failure"] is None else f"failed at {r['duration']:.2f} s: {r['failure'][:50]}"
+        L.append(f"| {r['design']} | {r['mode']} | {r['condition']} | {ran} | {_f(m.get('rmse_x'))} / "
+                 f"{_f(m.get('rmse_y'))} / {_f(m.get('rmse_z'))} | {_f(m.get('rmse_f'))} | {_f(_tv(m))} | "
+                 f"{'yes' if ok else 'no'} |")
+    L += ["", "## The exported C", ""]
+    if exp.get("skipped"):
+        L.append(f"Skipped: {exp['skipped']}.")
+    else:
+        fm = exp.get("force_measurement") or {}
+        L.append(f"`casmm.export.export(gains=shipped, delay=1, filter_tau={_f(ship['filter_tau'])})` built with "
+                 f"`make`; `make check` (the C against casmm's Functions) "
+                 f"{'passed' if exp['check_returncode'] == 0 else 'FAILED (see the json)'}; force measurement in the "
+                 f"exported loop: delay {fm.get('delay_samples')} sample(s), filter {fm.get('filter_tau')} s. "
+                 "The export has no torque limits (casmm.export builds the default loop).")
+    L += ["", f"Run time {wall_s:.0f} s (rows reused from the resume file where their inputs were unchanged)."]
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results", help="results folder (default results)")
+    ap.add_argument("--max-iter", type=int, default=5,
+                    help="L-BFGS-B iterations (default 5: what binds, so the result does not depend on the "
+                         "machine's speed)")
+    ap.add_argument("--time-limit", type=float, default=240.0,
+                    help="synthesis wall-time cap (s, default 240; the Nelder-Mead baseline gets the gradient "
+                         "run's time)")
+    ap.add_argument("--rows", default=str(cache_dir("shipped-gains") / "rows.jsonl"),
+                    help="resume file (default in the per-user cache folder, $CASMM_CACHE_DIR/shipped-gains)")
+    ap.add_argument("--fresh", action="store_true", help="ignore finished rows and start over")
+    ap.add_argument("--no-engine", action="store_true", help="skip the MuJoCo runs")
+    ap.add_argument("--no-export", action="store_true", help="skip the C export")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    args = ap.parse_args(argv)
+    configure_progress_log(LOG, "shipped_gains", args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows_path = Path(args.rows)
+    rows_path.parent.mkdir(parents=True, exist_ok=True)
+    rows = RowStore(rows_path, stamp=source_digest(ROOT, SOURCES), fresh=args.fresh)
+    t0 = time.perf_counter()
+    train, val = ScenarioSet.preset("ship-train"), ScenarioSet.preset("ship-validate")
+    setup = SampledSetup()
+    problem = SampledProblem(train, setup)
+    _say("1. synthesis on ship-train")
+    tune = tune_row(rows, problem, args.time_limit, args.max_iter)
+    shipped = Gains.from_dict(tune["gradient"]["gains"])
+    designs = [_design("shipped", shipped, tune["gradient"]["filter_tau"]),
+               _design("hand", HAND_GAINS, HAND_FILTER_TAU),
+               _design("Table 5", Gains.paper(), HAND_FILTER_TAU)]
+    _say("2. casmm's sampled loop, every scenario")
+    vproblem = SampledProblem(val, setup)
+    sampled = [sampled_row(rows, pr, d) for pr in (problem, vproblem) for d in designs]
+    engine = []
+    if not args.no_engine:
+        _say("3. MuJoCo, delayed force through the filter")
+        engine = [engine_row(rows, d, mode, c) for d in designs for mode in ("torque", "cascade") for c in (1, 2)]
+    exp = {"skipped": "--no-export"}
+    if not args.no_export:
+        _say("4. the C export and its make check")
+        with tempfile.TemporaryDirectory(prefix="shipped-export-") as tmp:
+            exp = export_row(rows, designs[0], Path(tmp))
+    wall_s = time.perf_counter() - t0
+    sensor = SensorModel(delay=1, filter_tau=designs[0]["filter_tau"], rate=1000.0)
+    rep = {"tune": tune, "sampled": sampled, "engine": engine, "export": exp,
+           "designs": [{"name": d["name"], "gains": d["gains"].to_dict(), "filter_tau": d["filter_tau"]}
+                       for d in designs],
+           "scenario_sets": {"train": train.to_dict(), "validate": val.to_dict()}, "setup": problem.describe()}
+    shipped.to_file(out / "shipped_gains.json", sensor=sensor.to_dict(), loop="sampled",
+                    tool="studies/shipped_gains.py", report=rep)
+    atomic_write_text(out / "shipped_gains.md", report(tune, designs, sampled, engine, exp, wall_s))
+    print(f"wrote {out / 'shipped_gains.json'}, {out / 'shipped_gains.md'} in {wall_s:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

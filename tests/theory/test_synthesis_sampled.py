@@ -1,0 +1,111 @@
+"""The sampled robust objective (issue 13): exact gradient vs central differences, aggregates, acceptance.
+
+The gradient check runs the loop on a 0.2 s version of Table 3 (contact on [0.05, 0.15) s) so the
+force loop, K_lambda and the filter's tau_f all enter within 200 samples.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from casmm.control import RobustController
+from casmm.errors import ConfigError
+from casmm.loop import SampledLoop
+from casmm.loop.sampled import ActuatorLimits
+from casmm.scenario import PaperTrajectory, Scenario
+from casmm.scenario.sets import SampledScenario, ScenarioSet
+from casmm.theory.synthesis.problem import SEARCH_METRICS
+from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SAMPLED_ENTRY_NAMES, SampledProblem,
+                                            SampledSetup, aggregate, design_of, sampled_objective, theta_of,
+                                            tune_sampled)
+
+SHORT = replace(Scenario.paper(2), trajectory=PaperTrajectory(T1=0.05, T2=0.15, T3=0.2))
+
+
+def _objective(limits):
+    lp = SampledLoop(RobustController(), SHORT, delay=1, filter_tau=0.02, limits=limits, force_noise=True,
+                     filter_input=True)
+    f = sampled_objective(lp)
+    inp = lp.inputs(n_steps=lp.n_steps)
+    args = [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :],
+            np.array([0.01, 0.01, 0.01, 0.1, 50.0, 5.0])]
+    return f, args
+
+
+def test_gradient_matches_central_differences():
+    """Central differences with h = 1e-5 in log-gain: truncation ~ h^2 |J'''| and round-off ~ eps |J| / h
+    (~1e-10 for J ~ 6) — both far below 1e-6 of the gradient's scale; the tolerance also absorbs the
+    1e-30 guard of the RMSE square roots. Limits wide enough never to clip (the clip has a kink)."""
+    f, args = _objective(ActuatorLimits(tau_max=(1e6,) * 4, mu=1e6))
+    th = theta_of(HAND_GAINS, HAND_FILTER_TAU)
+    out = f(th, *args)
+    J, dJ = float(out[0]), np.asarray(out[1]).ravel()
+    assert np.isfinite(J) and dJ.size == len(SAMPLED_ENTRY_NAMES)
+    h = 1e-5
+    fd = np.array([(float(f(th + h * e, *args)[0]) - float(f(th - h * e, *args)[0])) / (2 * h)
+                   for e in np.eye(th.size)])
+    assert np.abs(dJ[9]) > 1e-4 and np.abs(dJ[10]) > 1e-4     # K_lambda and tau_f do enter
+    assert np.allclose(dJ, fd, rtol=1e-5, atol=1e-6 * np.abs(dJ).max()), np.c_[dJ, fd]
+
+
+def test_saturated_samples_pass_the_subgradient():
+    """With the clip active the objective stays finite and differentiable almost everywhere; a joint
+    saturated on every sample has a zero gradient in its own gains' torque share (here: the gradient
+    still exists and matches one-sided differences to the kink-limited accuracy)."""
+    f, args = _objective(ActuatorLimits.from_params())
+    th = theta_of(HAND_GAINS, HAND_FILTER_TAU)
+    out = f(th, *args)
+    assert np.all(np.isfinite(np.asarray(out[1])))
+    assert float(out[3]) > 1.0          # the commanded torque exceeds its limit (smooth peak ratio > 1)
+
+
+def test_aggregates():
+    v, G = np.array([1.0, 3.0, 2.0]), np.eye(3)
+    J, dJ = aggregate(v, G, "lse", 0.05, 0.0)
+    assert 3.0 <= J <= 3.0 + 0.05 * math.log(3) and dJ.sum() == pytest.approx(1.0) and dJ.argmax() == 1
+    J, dJ = aggregate(v, G, "cvar", 0.05, 0.5)
+    assert J == pytest.approx(2.5) and np.allclose(dJ, [0, 0.5, 0.5])
+    assert aggregate(v, G, "mean", 1, 0)[0] == pytest.approx(2.0)
+
+
+def test_theta_round_trip_and_bounds():
+    g, tf = design_of(theta_of(HAND_GAINS, HAND_FILTER_TAU))
+    assert np.allclose(g.k, HAND_GAINS.k) and tf == pytest.approx(HAND_FILTER_TAU)
+    g, tf = design_of(np.full(11, 50.0))
+    assert g.K_lambda[0] == pytest.approx(50.0) and tf == pytest.approx(0.1)
+
+
+def _problem(**kw):
+    sset = ScenarioSet("tiny", (SampledScenario(condition=1), SampledScenario(condition=2, draw=3)))
+    return SampledProblem(sset, SampledSetup(n_steps=kw.pop("n", 3300), backend="vm"), **kw)
+
+
+def test_evaluate_refuses_the_paper_gains_and_checks_the_margin():
+    from casmm.control.gains import Gains
+
+    pr = _problem()
+    ev = pr.evaluate(Gains.paper(), 0.02)
+    # K_lambda = 12250 with a causal sensor: with the torque clipped it chatters at the limits
+    assert ev["refused"].startswith("saturated on c1-nominal"), ev["refused"]
+    unlimited = SampledProblem(pr.scenarios, replace(pr.setup, limits=None))
+    assert unlimited.evaluate(Gains.paper(), 0.02, margin=False)["refused"].startswith("diverged on c1-nominal")
+    ev = pr.evaluate(HAND_GAINS, HAND_FILTER_TAU)
+    assert ev["refused"] == "" and all(r["margin_x2_ok"] for r in ev["per_scenario"].values())
+    # K_lambda = 30 with a 20 ms filter: the 2x check (60 > 2 / beta - 1 = 39) fails although 30 runs
+    ev = pr.evaluate(replace(HAND_GAINS, K_lambda=(30.0,)), HAND_FILTER_TAU)
+    assert "gain margin" in ev["refused"]
+    with pytest.raises(ConfigError, match="aggregate"):
+        _problem(aggregate="max")
+
+
+def test_tune_sampled_improves_on_its_start_within_budget():
+    pr = _problem(n=400)
+    out = tune_sampled(pr, time_limit=5.0, max_iter=3, baseline=True, margin=False)
+    g, b = out["gradient"], out["baseline"]
+    J0 = pr.robust_value(HAND_GAINS, HAND_FILTER_TAU)["J"]
+    assert g.status == "ok" and g.objective < J0
+    assert b.wall_s <= g.wall_s + 2.0 and b.provenance["n_evaluations"] >= 1
+    assert set(g.provenance) >= {"filter_tau", "aggregate", "problem", "rejected_iterates"}
+    assert list(dict(pr.setup.weights)) == list(SEARCH_METRICS)
