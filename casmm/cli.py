@@ -29,6 +29,7 @@ from casmm.commands import (
     report,
     reproduce,
     simulate,
+    sweep,
     tune,
     verify,
 )
@@ -60,7 +61,7 @@ __all__ = [
 ]
 
 #: The sub-command modules, in the order of ``casmm --help``.
-COMMANDS = (report, reproduce, simulate, engine, export, verify, check_certificate, tune, bench)
+COMMANDS = (report, reproduce, simulate, sweep, engine, export, verify, check_certificate, tune, bench)
 
 #: Exception type -> exit status, most specific first (the first match wins). FloatingPointError
 #: covers DivergenceError (a CasmmError too, hence before it) and NumPy's errstate errors.

@@ -127,8 +127,8 @@ def test_commands_are_listed_in_help_order():
     from casmm.cli import COMMANDS, build_parser, command_name
 
     names = [command_name(m) for m in COMMANDS]
-    assert names == ["report", "reproduce", "simulate", "engine", "export", "verify", "check-certificate", "tune",
-                     "bench"]
+    assert names == ["report", "reproduce", "simulate", "sweep", "engine", "export", "verify", "check-certificate",
+                     "tune", "bench"]
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == names
 

@@ -44,6 +44,13 @@ def add_parser(sub) -> None:
     p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step (default 1, at most 100)")
     p.add_argument("--backend", default="vm", choices=list(BACKENDS),
                    help="vm: CasADi virtual machine; compiled: generated C (needs a C compiler)")
+    p.add_argument("--surface", default="plane", choices=["plane", "tilted", "cylinder"],
+                   help="the wall: plane = the paper's x = 2; tilted / cylinder = the model's tilted plane and "
+                        "cylinder with Table 3 fitted onto them (casmm.scenario.sets, docs/control.md)")
+    p.add_argument("--replay", nargs=2, metavar=("DIR", "ID"), default=None,
+                   help="rerun sample ID (its index) of the sweep in DIR exactly as `casmm sweep` ran it (the spec in "
+                        "DIR defines the run; the loop options here are ignored) and print the sweep's metrics and "
+                        "whether they equal the store's row bit for bit (docs/sweep.md)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (the Table 6 keys, "
                                                        "then heading_range and max_null_speed; schema "
                                                        "casmm-simulate-1, docs/cli.md)")
@@ -51,11 +58,17 @@ def add_parser(sub) -> None:
 
 
 def _run(args) -> int:
+    if args.replay is not None:
+        return _replay(args)
     from casmm.control import make_controller
     from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS, ClosedLoop, SimOptions
 
     gains, _ = gains_from_option(args.gains, args.controller)
     scenario = scenario_for_condition(args.condition)
+    if args.surface != "plane":
+        from casmm.scenario.sets import scenario_on
+
+        scenario = scenario_on(scenario, args.surface)
     controller = with_null_space_option(make_controller(args.controller, gains), args, args.gains, scenario)
     opts = SimOptions(plant=args.plant, contact=args.contact, force_measurement=args.force_measurement,
                       substeps=args.substeps)
@@ -65,4 +78,19 @@ def _run(args) -> int:
     except FloatingPointError as exc:  # NumPy's as well as casmm's: exit status 3 (casmm.cli.EXIT_CODES)
         raise exc if isinstance(exc, DivergenceError) else DivergenceError(str(exc)) from None
     print_metrics(res.metrics(), METRIC_KEYS + SELF_MOTION_KEYS, args.json, schema="casmm-simulate-1")
+    return 0
+
+
+def _replay(args) -> int:
+    from casmm.commands._common import print_json
+    from casmm.sweep.replay import replay, replay_report
+
+    rep = replay_report(replay(*args.replay))
+    if args.json:
+        print_json(rep, "casmm-simulate-replay-1")
+    else:
+        print(f"sweep {rep['name']} sample {rep['index']} (seed {rep['seed']}, {rep['structure']}): "
+              f"diverged at {rep['diverged_at']} s; store row matched bit for bit: {rep['matches_store']}")
+        for k, v in rep["metrics"].items():
+            print(f"{k:22s} {v:.6g}")
     return 0

@@ -59,7 +59,9 @@ def _stub(*a, **k):
 WORK = [("casmm.report.reproduce", "reproduce"), ("casmm.report.bench", "write_benchmarks"),
         ("casmm.loop", "ClosedLoop"), ("casmm.engine.loop", "EngineLoop"), ("casmm.export", "export"),
         ("casmm.theory", "verify"), ("casmm.theory", "tune_bound"), ("casmm.theory", "tune_tracking"),
-        ("casmm.theory", "RobotProblem")]
+        ("casmm.theory", "RobotProblem"), ("casmm.theory.synthesis.sampled", "SampledProblem"),
+        ("casmm.sweep.executors", "run_sweep"), ("casmm.sweep.replay", "replay"),
+        ("casmm.theory.rigorous.certificate", "check_certificate")]
 
 
 @pytest.fixture(scope="module")

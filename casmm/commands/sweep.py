@@ -1,0 +1,95 @@
+"""``casmm sweep``: a Monte-Carlo sweep into a resumable store, then its report (docs/sweep.md)."""
+
+from __future__ import annotations
+
+import re
+
+from casmm.commands._common import (
+    out_dir,
+    path_arg,
+    print_json,
+    progress_printer,
+    whole,
+)
+
+
+def add_parser(sub) -> None:
+    """Register ``casmm sweep`` on the sub-command parsers ``sub``."""
+    from casmm.sweep.executors import EXECUTORS
+    from casmm.sweep.spec import PRESETS
+
+    p = sub.add_parser(
+        "sweep", help="run a Monte-Carlo sweep (resumable; local, process-pool or Dask executor)",
+        description="Draw the samples of a sweep spec (TOML or JSON file, or a preset), run every sample not yet in "
+                    "the store in --out (chunks of one batched call each), write one Parquet part per chunk and a "
+                    "report (report.md, sweep.png, cdf.png). A killed sweep resumes where it stopped: rerun the "
+                    "same command. docs/sweep.md")
+    p.add_argument("spec", metavar="SPEC", type=path_arg("a sweep spec file or preset name"),
+                   help=f"a .toml or .json spec file, or a preset: {', '.join(PRESETS)}")
+    p.add_argument("--out", required=True, type=path_arg("an output folder"), help="the sweep folder (the store)")
+    p.add_argument("--executor", default="local", choices=list(EXECUTORS),
+                   help="local: chunks in this process, the runs of a chunk on --workers threads (default); "
+                        "process: a pool of --workers processes; dask: a dask.distributed cluster (--address, "
+                        "else a LocalCluster of --workers processes)")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="dask scheduler address, e.g. tcp://10.0.0.1:8786 (--executor dask)")
+    p.add_argument("--workers", type=whole(1, 4096), default=None,
+                   help="threads (local), processes (process) or LocalCluster workers (dask); default: the CPUs "
+                        "this process may use")
+    p.add_argument("--n", type=whole(1, 10_000_000), default=None,
+                   help="number of samples (overrides the spec's n; the draws of common indices are the same)")
+    p.add_argument("--max-chunks", type=whole(1), default=None,
+                   help="stop after this many chunks (resume later by rerunning)")
+    p.add_argument("--fresh", action="store_true", help="discard the store's results first")
+    p.add_argument("--no-report", action="store_true", help="do not write the report")
+    p.add_argument("--report-to", default=None, type=path_arg("a folder"),
+                   help="also write NAME.md and NAME.png there (--report-name; e.g. results)")
+    p.add_argument("--report-name", default="sweep", metavar="NAME",
+                   help="file names in --report-to: NAME.md and NAME.png (default sweep, the report `make reproduce` "
+                        "regenerates; e.g. sweep_full for the full 10,000-run sweep)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", action="store_true", help="print a summary as one JSON object (schema casmm-sweep-1)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from casmm.errors import CliError
+    from casmm.sweep.executors import run_sweep
+    from casmm.sweep.report import failure_mask, load_columns, write_report
+    from casmm.sweep.spec import load_spec
+
+    # every option checked before any work (docs/cli.md)
+    if args.address is not None and args.executor != "dask":
+        raise CliError("--address: needs --executor dask")
+    if args.no_report and args.report_to is not None:
+        raise CliError("--report-to: does not apply with --no-report")
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", args.report_name):
+        raise CliError(f"--report-name: expected letters, digits, '-' or '_' (e.g. sweep_full), got "
+                       f"{args.report_name[:40]!r}")
+    spec = load_spec(args.spec)
+    if args.n is not None:
+        spec = spec.with_n(args.n)
+    out = out_dir(args.out)
+    if args.report_to is not None:
+        out_dir(args.report_to, "--report-to")
+    say = progress_printer("sweep", args.quiet)
+    summary = run_sweep(spec, out, executor=args.executor, address=args.address, workers=args.workers,
+                        progress=say, fresh=args.fresh, max_chunks=args.max_chunks)
+    doc = summary.to_dict()
+    paths = {}
+    if not args.no_report:
+        paths = write_report(out, args.report_to, summary=doc, name=args.report_name)
+    cols, _, _, _ = load_columns(out)
+    fail = failure_mask(cols, spec)
+    n = int(cols["index"].size)
+    doc.update(name=spec.name, stored=n, diverged=int((cols["diverged_at"] == cols["diverged_at"]).sum()),
+               failed=int(fail.sum()), failure_probability=float(fail.sum() / n) if n else float("nan"),
+               report=paths)
+    if args.json:
+        print_json(doc, "casmm-sweep-1")
+    else:
+        print(f"sweep {spec.name}: {n} of {spec.n} samples stored in {out} ({summary.computed} computed now, "
+              f"{summary.reused} reused, {summary.wall_s:.1f} s); diverged {doc['diverged']}, failed {doc['failed']}")
+        if paths:
+            print(f"report: {paths['report']}")
+    return 0

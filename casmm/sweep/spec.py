@@ -1,0 +1,591 @@
+"""The sweep specification: what is drawn, from which distribution, for how many samples.
+
+A :class:`SweepSpec` is read from TOML (:mod:`tomllib`) or JSON (:func:`load_spec`) or taken from
+:data:`PRESETS` (:func:`preset`). Every quantity a sample varies is one named *variable* with one
+:class:`Dist`; :meth:`SweepSpec.sample` draws sample ``i`` from its own generator
+``numpy.random.default_rng([seed, i, crc32(variable name)])``, so
+
+* any sample is regenerated from ``(seed, i)`` alone (replay, a resumed sweep, another worker),
+* a variable's draws do not change when another variable is added to or removed from the spec.
+
+Variables (names are the store's ``in.*`` columns, docs/sweep.md):
+
+``p.<field>``
+    Relative error ``e`` of the *true plant's* parameter ``<field>`` (a :class:`~casmm.params.RobotParams`
+    field of :data:`~casmm.params.PARAM_NAMES`): ``p = p_nominal (1 + e)``; the controller keeps
+    the nominal value (``p_ctrl``), so ``e`` is the model error the robust law has to absorb.
+    Groups: ``masses`` (m_p, m_1, m_2, m_sensor), ``inertias`` (the I_* fields), ``friction``
+    (f_1, f_2). ``I_w_xx`` also sets ``I_w_yy`` (the wheel must stay axisymmetric).
+``scale``
+    The Section 4 disturbance scale, both ``ext_scale`` and ``unc_scale`` (as the paper's test
+    conditions, casmm.scenario.conditions); default the condition's (0.5 or 8).
+``tip.x``, ``tip.y``, ``tip.z``, ``heading``
+    Initial errors: the tip starts ``(dx, dy, dz)`` (m, world axes) from Table 5's tip position and
+    the platform heading ``dheading`` (rad) from Table 5's (casmm.sweep.run.initial_configuration).
+``g.<gain>.<j>``
+    Relative error of entry ``j`` of a gain of the base gains (``g = g_base (1 + e)``).
+``delay``, ``rate``, ``wall_k``, ``wall_c``
+    The sampled-data loop (casmm.loop.SampledLoop): force-sensor delay (samples), control rate
+    (Hz), compliant-wall stiffness (N/m) and damping (N s/m). Any of them makes every sample of
+    the sweep a sampled-data run; ``wall_k`` selects the compliant wall.
+
+Fields that do not change any sample (``n``, ``chunk``, ``failure``) are left out of
+:meth:`SweepSpec.digest`, so a sweep can be extended to more samples, rechunked or re-judged
+without recomputing what is stored.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+import zlib
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from casmm._validate import as_number
+from casmm.errors import ConfigError
+from casmm.params import PARAM_NAMES, RobotParams
+
+__all__ = ["Dist", "SweepSpec", "Sample", "load_spec", "preset", "spec_from_dict", "parse_dist", "PRESETS",
+           "PARAM_GROUPS", "FAILURE_DEFAULTS", "DIST_KINDS"]
+
+#: Distribution kinds of :class:`Dist`.
+DIST_KINDS = ("fixed", "uniform", "loguniform", "normal", "choice")
+
+#: Parameter groups of the ``[params]`` table (RobotParams field names).
+PARAM_GROUPS = {
+    "masses": ("m_p", "m_1", "m_2", "m_sensor"),
+    "inertias": tuple(n for n in PARAM_NAMES if n.startswith("I_")),
+    "friction": ("f_1", "f_2"),
+}
+
+#: Default failure thresholds (report only): a run fails if it diverged or one of these metrics
+#: exceeds its threshold. 0.05 m is about twice the robust law's worst Table 6 position RMSE
+#: (0.0294 m, condition 2) and 0.05 N about 14x its force RMSE (0.0036 N).
+FAILURE_DEFAULTS = {"rmse_x": 0.05, "rmse_y": 0.05, "rmse_z": 0.05, "rmse_f": 0.05}
+
+_TOP_KEYS = {"name", "seed", "n", "controller", "condition", "plant", "substeps", "chunk", "horizon", "dt",
+             "params", "disturbance", "initial", "gains", "sampled", "failure", "backend", "filter_tau"}
+_SAMPLED_KEYS = {"delay": "delay", "rate": "rate", "wall_stiffness": "wall_k", "wall_damping": "wall_c",
+                 "filter_tau": None}
+_MAX_N = 10_000_000
+
+
+# --------------------------------------------------------------------------------------------- dist
+
+@dataclass(frozen=True)
+class Dist:
+    """One distribution: ``fixed`` (value), ``uniform``/``loguniform`` (low, high), ``normal`` (mean, std,
+    clipped to ``mean +- 3 std``), ``choice`` (values, equally likely)."""
+
+    kind: str
+    low: float = 0.0
+    high: float = 0.0
+    mean: float = 0.0
+    std: float = 0.0
+    values: tuple = ()
+
+    def __post_init__(self):
+        if self.kind not in DIST_KINDS:
+            raise ConfigError(f"Dist.kind: expected one of {list(DIST_KINDS)}, got {self.kind!r}")
+        if self.kind == "choice" and not self.values:
+            raise ConfigError("Dist.values: a choice needs at least one value")
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """One value from ``rng`` (a fixed value draws nothing)."""
+        if self.kind == "fixed":
+            return float(self.low)
+        if self.kind == "uniform":
+            return float(rng.uniform(self.low, self.high))
+        if self.kind == "loguniform":
+            return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
+        if self.kind == "normal":
+            return float(np.clip(rng.normal(self.mean, self.std), self.mean - 3 * self.std, self.mean + 3 * self.std))
+        return float(self.values[int(rng.integers(len(self.values)))])
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """Smallest and largest value it can draw."""
+        if self.kind == "fixed":
+            return self.low, self.low
+        if self.kind in ("uniform", "loguniform"):
+            return self.low, self.high
+        if self.kind == "normal":
+            return self.mean - 3 * self.std, self.mean + 3 * self.std
+        return min(self.values), max(self.values)
+
+    def to_dict(self) -> dict:
+        """The spec-table form (what :func:`parse_dist` reads back to an equal Dist)."""
+        if self.kind == "fixed":
+            return {"dist": "fixed", "value": self.low}
+        if self.kind in ("uniform", "loguniform"):
+            return {"dist": self.kind, "low": self.low, "high": self.high}
+        if self.kind == "normal":
+            return {"dist": "normal", "mean": self.mean, "std": self.std}
+        return {"dist": "choice", "values": list(self.values)}
+
+
+def parse_dist(name: str, raw, *, center: float = 0.0, relative_to: float | None = None) -> Dist:
+    """A :class:`Dist` from a spec entry.
+
+    Accepted forms: a number (fixed); a list (choice); a table ``{dist = "uniform", low, high}``,
+    ``{dist = "uniform", rel = r}`` (``relative_to * (1 +- r)``, or ``+- r`` around ``center`` when
+    ``relative_to`` is None), ``{dist = "uniform", abs = a}`` (``center +- a``),
+    ``{dist = "loguniform", low, high}``, ``{dist = "normal", mean, std}`` / ``{dist = "normal", rel = s}`` /
+    ``{dist = "normal", std = s}`` (mean = center), ``{dist = "choice", values = [...]}``, ``{dist = "fixed", value}``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``name`` and the expected form.
+    """
+    form = (f"{name}: expected a number, a list of values, or a table such as {{dist = \"uniform\", rel = 0.3}}, "
+            f"{{dist = \"uniform\", low = 1, high = 2}}, {{dist = \"normal\", std = 0.1}}")
+    if isinstance(raw, bool) or raw is None or isinstance(raw, str):
+        raise ConfigError(f"{form}; got {raw!r}")
+    if isinstance(raw, (int, float)):
+        return Dist("fixed", low=as_number(name, raw))
+    if isinstance(raw, (list, tuple)):
+        raw = {"dist": "choice", "values": list(raw)}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{form}; got {raw!r}")
+    kind = raw.get("dist")
+    if kind not in DIST_KINDS:
+        raise ConfigError(f"{name}.dist: expected one of {list(DIST_KINDS)}, got {kind!r}")
+    allowed = {"fixed": {"value"}, "uniform": {"low", "high", "rel", "abs"}, "loguniform": {"low", "high"},
+               "normal": {"mean", "std", "rel"}, "choice": {"values"}}[kind]
+    extra = set(raw) - allowed - {"dist"}
+    if extra:
+        raise ConfigError(f"{name}: unknown key(s) {sorted(extra)} for dist = {kind!r}; expected {sorted(allowed)}")
+
+    def num(key, **kw):
+        if key not in raw:
+            raise ConfigError(f"{name}.{key}: missing (dist = {kind!r} needs it)")
+        return as_number(f"{name}.{key}", raw[key], **kw)
+
+    if kind == "fixed":
+        return Dist("fixed", low=num("value"))
+    if kind == "choice":
+        vals = raw.get("values")
+        if not isinstance(vals, (list, tuple)) or not vals:
+            raise ConfigError(f"{name}.values: expected a non-empty list of numbers, got {vals!r}")
+        return Dist("choice", values=tuple(as_number(f"{name}.values[{i}]", v) for i, v in enumerate(vals)))
+    if kind == "normal":
+        if "rel" in raw:
+            s = num("rel", nonnegative=True)
+            base = center if relative_to is None else relative_to
+            return Dist("normal", mean=base, std=s * (abs(relative_to) if relative_to is not None else 1.0))
+        mean = num("mean") if "mean" in raw else center
+        return Dist("normal", mean=mean, std=num("std", nonnegative=True))
+    if kind == "uniform" and ("rel" in raw or "abs" in raw):
+        if len({"rel", "abs", "low", "high"} & set(raw)) != 1:
+            raise ConfigError(f"{name}: give one of rel, abs, or low and high")
+        if "rel" in raw:
+            r = num("rel", nonnegative=True)
+            if relative_to is None:
+                return Dist("uniform", low=center - r, high=center + r)
+            return Dist("uniform", low=relative_to * (1 - r), high=relative_to * (1 + r))
+        a = num("abs", nonnegative=True)
+        return Dist("uniform", low=center - a, high=center + a)
+    low, high = num("low"), num("high")
+    if not low <= high:
+        raise ConfigError(f"{name}: expected low <= high, got low = {low}, high = {high}")
+    if kind == "loguniform" and not low > 0:
+        raise ConfigError(f"{name}.low: a loguniform distribution needs low > 0, got {low}")
+    return Dist(kind, low=low, high=high)
+
+
+# --------------------------------------------------------------------------------------------- spec
+
+@dataclass(frozen=True)
+class Sample:
+    """One drawn sample: its index, the spec's seed and the value of every variable (:attr:`SweepSpec.variables`)."""
+
+    index: int
+    seed: int
+    values: dict
+
+    def get(self, name: str, default: float = 0.0) -> float:
+        """The drawn value of variable ``name`` (``default`` if the spec does not draw it)."""
+        return self.values.get(name, default)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A Monte-Carlo sweep (docs/sweep.md, "Spec format").
+
+    Attributes
+    ----------
+    name : str
+    seed : int
+        With the sample index, the seed of every draw (:meth:`sample`).
+    n : int
+        Number of samples (indices ``0 .. n-1``).
+    controller : {"robust", "model-based"}
+    condition : {1, 2}
+        The paper's test condition: the default disturbance scale (0.5 or 8).
+    plant : {"task", "joint"}
+    substeps : int
+        RK4 sub-steps per step.
+    chunk : int
+        Samples per unit of work (one BatchSimulator call, one Parquet part).
+    horizon : tuple or None
+        ``(T1, T2, T3)`` of Table 3 (None: the paper's 3, 9, 12 s); shorter ones for tests.
+    dt : float
+        Step (s) of the continuous loop.
+    gains : str
+        ``"default"`` (Table 5 for the robust law), ``"paper"`` or a gains JSON file.
+    variables : tuple of (name, Dist)
+        Every drawn quantity, sorted by name (see the module docstring for the names).
+    failure : tuple of (metric, threshold)
+        Report only: a run fails if it diverged or a metric exceeds its threshold.
+    filter_tau : float or None
+        Sampled loop: first-order force-sensor filter time constant (s), needs delay >= 1.
+    backend : {"compiled", "vm"}
+        Backend of the batch Function.
+    """
+
+    name: str
+    seed: int
+    n: int
+    controller: str = "robust"
+    condition: int = 2
+    plant: str = "task"
+    substeps: int = 1
+    chunk: int = 100
+    horizon: tuple | None = None
+    dt: float = 1e-3
+    gains: str = "default"
+    variables: tuple = ()
+    failure: tuple = tuple(FAILURE_DEFAULTS.items())
+    filter_tau: float | None = None
+    backend: str = "compiled"
+
+    # ---------------------------------------------------------------- derived
+    @property
+    def var(self) -> dict:
+        """``name -> Dist``."""
+        return dict(self.variables)
+
+    @property
+    def sampled(self) -> bool:
+        """True if the samples need the sampled-data loop (a delay, a control rate or a compliant wall)."""
+        return any(k in self.var for k in ("delay", "rate", "wall_k"))
+
+    def sample(self, i: int) -> Sample:
+        """Sample ``i``: each variable drawn from ``default_rng([seed, i, crc32(name)])``.
+
+        Raises
+        ------
+        ConfigError
+            ``i`` is not an integer in ``[0, n)``.
+        """
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= int(i) < self.n:
+            raise ConfigError(f"sample index: expected an integer in [0, {self.n}), got {i!r}")
+        i = int(i)
+        vals = {name: d.draw(np.random.default_rng([self.seed, i, zlib.crc32(name.encode())]))
+                for name, d in self.variables}
+        return Sample(i, self.seed, vals)
+
+    def to_dict(self) -> dict:
+        """The spec as plain data (JSON): what :func:`spec_from_dict` reads back to an equal spec."""
+        d = asdict(self)
+        d["variables"] = {name: dist.to_dict() for name, dist in self.variables}
+        d["failure"] = dict(self.failure)
+        d["horizon"] = list(self.horizon) if self.horizon else None
+        return d
+
+    def digest(self) -> str:
+        """sha256 of what the samples' results depend on (not ``n``, ``chunk``, ``failure``, ``name``)."""
+        from casmm.store import digest
+
+        d = self.to_dict()
+        for k in ("n", "chunk", "failure", "name"):
+            d.pop(k)
+        if d["gains"] not in ("default", "paper"):  # the file's content, not its name
+            d["gains"] = {"file": Path(d["gains"]).read_text()}
+        return digest("casmm-sweep-spec-1", d)
+
+    def with_n(self, n: int) -> SweepSpec:
+        """A copy with ``n`` samples (the same draws for the common indices)."""
+        return replace(self, n=_check_int("n", n, 1, _MAX_N))
+
+
+def _check_int(name, v, lo, hi):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ConfigError(f"{name}: expected an integer in [{lo}, {hi}], got {v!r}")
+    return int(v)
+
+
+def _choice(name, v, options):
+    if v not in options:
+        raise ConfigError(f"{name}: expected one of {list(options)}, got {v!r}")
+    return v
+
+
+def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
+    """Read and check a spec mapping (the TOML/JSON document, or :meth:`SweepSpec.to_dict`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the field (``source.field``) and the expected form.
+    """
+    from casmm.modes import CONTROLLER_NAMES, PLANTS
+
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a table (TOML) or object (JSON), got {type(raw).__name__}")
+    unknown = set(raw) - _TOP_KEYS - {"variables"}
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; expected some of {sorted(_TOP_KEYS)}")
+    for key in ("name", "seed", "n"):
+        if key not in raw:
+            raise ConfigError(f"{source}.{key}: missing")
+    name = raw["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"{source}.name: expected a non-empty string, got {name!r}")
+    kw = dict(name=name, seed=_check_int(f"{source}.seed", raw["seed"], 0, 2 ** 63 - 1),
+              n=_check_int(f"{source}.n", raw["n"], 1, _MAX_N))
+    kw["controller"] = _choice(f"{source}.controller", raw.get("controller", "robust"), CONTROLLER_NAMES)
+    kw["condition"] = _check_int(f"{source}.condition", raw.get("condition", 2), 1, 2)
+    kw["plant"] = _choice(f"{source}.plant", raw.get("plant", "task"), PLANTS)
+    kw["substeps"] = _check_int(f"{source}.substeps", raw.get("substeps", 1), 1, 100)
+    kw["chunk"] = _check_int(f"{source}.chunk", raw.get("chunk", 100), 1, 100_000)
+    kw["backend"] = _choice(f"{source}.backend", raw.get("backend", "compiled"), ("compiled", "vm"))
+    kw["dt"] = as_number(f"{source}.dt", raw.get("dt", 1e-3), positive=True)
+    hz = raw.get("horizon")
+    if hz is not None:
+        if isinstance(hz, dict):
+            missing = {"T1", "T2", "T3"} - set(hz)
+            if missing or set(hz) - {"T1", "T2", "T3"}:
+                raise ConfigError(f"{source}.horizon: expected a table with T1, T2, T3 (s), got {hz!r}")
+            hz = [hz["T1"], hz["T2"], hz["T3"]]
+        if not isinstance(hz, (list, tuple)) or len(hz) != 3:
+            raise ConfigError(f"{source}.horizon: expected [T1, T2, T3] or {{T1, T2, T3}} (s), got {hz!r}")
+        hz = tuple(as_number(f"{source}.horizon.T{j + 1}", v, positive=True) for j, v in enumerate(hz))
+        if not hz[0] < hz[1] < hz[2]:
+            raise ConfigError(f"{source}.horizon: expected 0 < T1 < T2 < T3, got {list(hz)}")
+    kw["horizon"] = hz
+    gains = raw.get("gains", "default")
+    variables: dict[str, Dist] = {}
+    if isinstance(gains, dict):
+        variables.update(_gain_variables(gains, kw["controller"], f"{source}.gains"))
+        gains = gains.get("source", "default")
+    if not isinstance(gains, str) or not gains:
+        raise ConfigError(f"{source}.gains: expected 'default', 'paper', a gains JSON file or a table, got {gains!r}")
+    if gains not in ("default", "paper") and not Path(gains).is_file():
+        raise ConfigError(f"{source}.gains: {gains!r} is not a file (expected 'default', 'paper' or a gains file)")
+    if gains == "paper" and kw["controller"] != "robust":
+        raise ConfigError(f"{source}.gains: 'paper' (Table 5) exists for the robust controller only")
+    kw["gains"] = gains
+    if "variables" in raw:  # the canonical form written by to_dict
+        for vname, d in _table(raw, "variables", source).items():
+            variables[vname] = parse_dist(f"{source}.variables.{vname}", d)
+            if vname.startswith(("p.", "g.")) and not variables[vname].bounds[0] > -1:
+                raise ConfigError(f"{source}.variables.{vname}: relative errors must stay > -1")
+    variables.update(_param_variables(_table(raw, "params", source), f"{source}.params"))
+    variables.update(_disturbance_variables(_table(raw, "disturbance", source), kw["condition"],
+                                            f"{source}.disturbance"))
+    variables.update(_initial_variables(_table(raw, "initial", source), f"{source}.initial"))
+    sampled = _table(raw, "sampled", source)
+    filter_tau = raw.get("filter_tau")
+    for key, d in sampled.items():
+        if key not in _SAMPLED_KEYS:
+            raise ConfigError(f"{source}.sampled: unknown key {key!r}; expected some of {sorted(_SAMPLED_KEYS)}")
+        if key == "filter_tau":
+            filter_tau = d
+        else:
+            variables[_SAMPLED_KEYS[key]] = parse_dist(f"{source}.sampled.{key}", d)
+    if filter_tau is not None:
+        filter_tau = as_number(f"{source}.sampled.filter_tau", filter_tau, positive=True)
+    kw["filter_tau"] = filter_tau
+    _check_variables(variables, kw, source)
+    kw["variables"] = tuple(sorted(variables.items()))
+    fail = raw.get("failure", FAILURE_DEFAULTS)
+    if not isinstance(fail, dict):
+        raise ConfigError(f"{source}.failure: expected a table metric = threshold, got {fail!r}")
+    kw["failure"] = tuple(sorted((str(k), as_number(f"{source}.failure.{k}", v, nonnegative=True))
+                                 for k, v in fail.items()))
+    return SweepSpec(**kw)
+
+
+def _table(raw, key, source) -> dict:
+    v = raw.get(key, {})
+    if not isinstance(v, dict):
+        raise ConfigError(f"{source}.{key}: expected a table, got {v!r}")
+    return v
+
+
+def _param_variables(table: dict, source: str) -> dict:
+    out = {}
+    # groups first, then single fields (a field named explicitly overrides its group)
+    for key in sorted(table, key=lambda k: (k not in PARAM_GROUPS, k)):
+        names = PARAM_GROUPS.get(key, (key,))
+        if key not in PARAM_GROUPS and key not in PARAM_NAMES:
+            raise ConfigError(f"{source}.{key}: expected a group {sorted(PARAM_GROUPS)} or a RobotParams field of "
+                              f"the dynamics ({', '.join(PARAM_NAMES)})")
+        d = parse_dist(f"{source}.{key}", table[key])
+        lo, _ = d.bounds
+        if not lo > -1:
+            raise ConfigError(f"{source}.{key}: relative errors must stay > -1 (a parameter would be <= 0), "
+                              f"got a smallest value of {lo}")
+        for n in names:
+            out[f"p.{n}"] = d
+    return out
+
+
+def _disturbance_variables(table: dict, condition: int, source: str) -> dict:
+    from casmm.scenario.conditions import PAPER_CONDITION_SCALES
+
+    extra = set(table) - {"scale"}
+    if extra:
+        raise ConfigError(f"{source}: unknown key(s) {sorted(extra)}; expected 'scale'")
+    if "scale" not in table:
+        return {}
+    d = parse_dist(f"{source}.scale", table["scale"], relative_to=PAPER_CONDITION_SCALES[condition])
+    lo, hi = d.bounds
+    if lo < 0 or hi > 10:
+        # above 10 the perturbed m_1, m_2 (relative amplitude 0.10) can become negative
+        raise ConfigError(f"{source}.scale: expected values in [0, 10] (above 10 the Section 4 perturbation "
+                          f"makes m_1, m_2 negative), got [{lo}, {hi}]")
+    return {"scale": d}
+
+
+def _initial_variables(table: dict, source: str) -> dict:
+    names = {"tip": ("tip.x", "tip.y", "tip.z"), "tip_x": ("tip.x",), "tip_y": ("tip.y",), "tip_z": ("tip.z",),
+             "heading": ("heading",)}
+    out = {}
+    for key, raw in table.items():
+        if key not in names:
+            raise ConfigError(f"{source}: unknown key {key!r}; expected one of {', '.join(names)}")
+        d = parse_dist(f"{source}.{key}", raw)
+        lo, hi = d.bounds
+        if max(abs(lo), abs(hi)) > 0.5:
+            # a few decimetres or radians are initial *errors*; beyond that the task starts elsewhere
+            raise ConfigError(f"{source}.{key}: initial errors up to 0.5 (m or rad) are supported, got [{lo}, {hi}]")
+        out.update(dict.fromkeys(names[key], d))
+    return out
+
+
+def _gain_variables(table: dict, controller: str, source: str) -> dict:
+    from casmm.control.gains import GAIN_LAYOUT
+
+    layout = dict(GAIN_LAYOUT[controller])
+    out = {}
+    for key, d in table.items():
+        if key == "source":
+            continue
+        names = list(layout) if key == "all" else [key]
+        if key != "all" and key not in layout:
+            raise ConfigError(f"{source}.{key}: expected 'source', 'all' or a gain of the {controller} law "
+                              f"({', '.join(layout)})")
+        dist = parse_dist(f"{source}.{key}", d)
+        if not dist.bounds[0] > -1:
+            raise ConfigError(f"{source}.{key}: relative gain errors must stay > -1 (gains are positive), "
+                              f"got a smallest value of {dist.bounds[0]}")
+        for g in names:
+            for j in range(layout[g]):
+                out[f"g.{g}.{j}"] = dist
+    return out
+
+
+def _check_variables(variables: dict, kw: dict, source: str) -> None:
+    from casmm.loop.sampled import MAX_DELAY
+
+    if "delay" in variables:
+        for v in _support(variables["delay"]):
+            if not (float(v).is_integer() and 0 <= v <= MAX_DELAY):
+                raise ConfigError(f"{source}.sampled.delay: expected whole numbers of samples in [0, {MAX_DELAY}] "
+                                  f"(a list or a fixed number), got {v!r}")
+    if "rate" in variables:
+        T3 = (kw["horizon"] or (3.0, 9.0, 12.0))[2]
+        for v in _support(variables["rate"]):
+            n = T3 * v
+            if not (v > 0 and abs(n - round(n)) <= 1e-9 * max(1.0, n)):
+                raise ConfigError(f"{source}.sampled.rate: T3 = {T3} s must be a whole number of samples at "
+                                  f"every rate (a list or a fixed number of Hz), got {v!r}")
+    for key in ("wall_k", "wall_c"):
+        if key in variables and variables[key].bounds[0] < 0:
+            raise ConfigError(f"{source}.sampled.{'wall_stiffness' if key == 'wall_k' else 'wall_damping'}: "
+                              f"expected values >= 0, got {variables[key].bounds}")
+    if "wall_c" in variables and "wall_k" not in variables:
+        raise ConfigError(f"{source}.sampled.wall_damping: needs wall_stiffness (the compliant wall)")
+    if kw.get("filter_tau") is not None and "delay" not in variables:
+        raise ConfigError(f"{source}.sampled.filter_tau: a sensor filter needs a delay >= 1")
+    T3 = (kw["horizon"] or (3.0, 9.0, 12.0))[2]
+    n = T3 / kw["dt"]
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise ConfigError(f"{source}.dt: T3 = {T3} s must be a whole number of steps, got dt = {kw['dt']}")
+
+
+def _support(d: Dist):
+    if d.kind == "fixed":
+        return [d.low]
+    if d.kind == "choice":
+        return list(d.values)
+    raise ConfigError("delay and rate: expected a fixed number or a list of values (they change the loop's "
+                      f"structure), got dist = {d.kind!r}")
+
+
+# --------------------------------------------------------------------------------------------- io
+
+def load_spec(path) -> SweepSpec:
+    """A :class:`SweepSpec` from a ``.toml`` or ``.json`` file, or a preset name (:data:`PRESETS`).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, not TOML/JSON, or a field is wrong (named).
+    """
+    if isinstance(path, str) and path in PRESETS:
+        return preset(path)
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"sweep spec: {str(path)!r} is neither a file nor a preset ({', '.join(PRESETS)})")
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"sweep spec {p}: cannot be read ({exc})") from None
+    try:
+        raw = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"sweep spec {p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'TOML'} "
+                          f"({exc})") from None
+    return spec_from_dict(raw, p.name)
+
+
+#: Named specs (``casmm sweep robustness-c2 --out DIR``).
+PRESETS = {
+    # the issue's sweep: condition-2 disturbances (8x), +-30 % masses, inertias and frictions of the
+    # true plant, initial tip errors up to +-2 cm per axis and heading errors up to +-0.05 rad
+    "robustness-c2": {"name": "robustness-c2", "seed": 14, "n": 10_000, "condition": 2, "chunk": 250,
+                      "params": {"masses": {"dist": "uniform", "rel": 0.3},
+                                 "inertias": {"dist": "uniform", "rel": 0.3},
+                                 "friction": {"dist": "uniform", "rel": 0.3}},
+                      "initial": {"tip": {"dist": "uniform", "abs": 0.02},
+                                  "heading": {"dist": "uniform", "abs": 0.05}}},
+    # the same with the disturbance scale drawn from condition 1's 0.5 to condition 2's 8
+    "scale-ramp": {"name": "scale-ramp", "seed": 15, "n": 2_000, "condition": 2, "chunk": 250,
+                   "params": {"masses": {"dist": "uniform", "rel": 0.3},
+                              "inertias": {"dist": "uniform", "rel": 0.3},
+                              "friction": {"dist": "uniform", "rel": 0.3}},
+                   "disturbance": {"scale": {"dist": "uniform", "low": 0.5, "high": 8.0}},
+                   "initial": {"tip": {"dist": "uniform", "abs": 0.02},
+                               "heading": {"dist": "uniform", "abs": 0.05}}},
+}
+
+
+def preset(name: str) -> SweepSpec:
+    """The preset spec ``name`` (:data:`PRESETS`)."""
+    if name not in PRESETS:
+        raise ConfigError(f"sweep preset: expected one of {sorted(PRESETS)}, got {name!r}")
+    return spec_from_dict(json.loads(json.dumps(PRESETS[name])), name)
+
+
+def nominal_params() -> RobotParams:
+    """The nominal parameters every sweep perturbs (Table 4)."""
+    return RobotParams.paper()
+
