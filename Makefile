@@ -33,13 +33,20 @@ test-all: $(STAMP)
 check-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-# the paper's study, then the longer studies (each resumes from its cache; the gain study writes
-# results/tuned_gains.json, which the embedded and engine studies evaluate, so it runs first)
+# the paper's study, then the longer studies (each resumes from its cache). Order: the gain study
+# writes results/tuned_gains.json and gain_study.csv (read by the proved bounds, the embedded and
+# engine studies); the shipping study writes results/shipped_gains.json (read by the embedded study's
+# recommendation). The sweep here is 2,000 samples; the full 10,000 is
+# `casmm sweep robustness-c2 --out build/sweep-robustness-c2 --report-to results --report-name sweep_full`.
+SWEEP_N ?= 2000
 reproduce: $(STAMP)
 	$(PY) -m casmm reproduce --out results
 	$(PY) studies/gain_study.py --out results
+	$(PY) studies/proved_bounds.py --out results
+	$(PY) studies/shipped_gains.py --out results
 	$(PY) studies/embedded_study.py --out results --gains results/tuned_gains.json
 	$(PY) studies/engine_validation.py --out results
+	$(PY) -m casmm sweep robustness-c2 --n $(SWEEP_N) --out build/sweep-robustness-c2 --report-to results --quiet
 
 # after reproduce: every metric of the regenerated results/ against the committed ones (git show
 # $(COMPARE_REF):results/FILE), bit for bit; exclusions (timings, the Nelder-Mead baseline) are
