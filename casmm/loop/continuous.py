@@ -389,7 +389,10 @@ class ClosedLoop:
             # generated code called on preallocated buffers (no per-call conversion by CasADi)
             X, outs = self._buffered(*args)
             wall = time.perf_counter() - t0
-            data = {name: val[:, 0] if size == 1 else val for (name, size), val in zip(OUTPUTS, outs)}
+            # the VM path's layout (the transpose of a C array): NumPy's reductions sum in memory
+            # order, so a C-ordered copy would change the metrics in the last bit (gain_study.csv)
+            X = np.asfortranarray(X)
+            data = {name: val[:, 0] if size == 1 else np.asfortranarray(val) for (name, size), val in zip(OUTPUTS, outs)}
         else:
             t_row = np.arange(self.scenario.n_steps)[None, :] * self.scenario.dt
             res = self.horizon(args[0], t_row, *args[1:])
