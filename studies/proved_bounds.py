@@ -1,6 +1,6 @@
 """Proved bounds next to the sampled estimates, for every gain set of the gain study (issue 15).
 
-    python studies/proved_bounds.py --out results [--fresh] [--quiet] [--budget N]
+    python studies/proved_bounds.py --out results [--fresh] [--quiet] [--budget N] [--budget-pencil N]
 
 For each gain set of results/gain_study.csv (paper, moonshot-candidate, tuned-slsqp,
 tuned-nelder-mead; test condition 1) writes one row of ``proved_bounds.md``:
@@ -50,11 +50,17 @@ THIN = 1e-3
 #: Enclosures per box: affine arithmetic is the tightest, but costs 0.13 s a box on the Hessian graph
 #: (21k instructions) and the mean-value form 0.03 s (its Jacobian graph has 132k), with no gain measured at
 #: 600 boxes: rho_quad uses the natural enclosure (3 ms a box).
-FORMS = {"m_hi": ("natural", "mean_value", "affine"), "m_lo": ("natural", "mean_value", "affine"),
+#: m_lo by the inverse-free pencil (M_j, J'SJ) alone: the enclosures of the M_ST graph never closed it (not even on
+#: the thin tube) and cost 10x more a box (docs/theory.md, section 10).
+FORMS = {"m_hi": ("natural", "mean_value", "affine"), "m_lo": ("pencil",),
          "Nd": ("natural", "mean_value", "affine"), "rho_lin": ("natural", "affine"), "rho_quad": ("natural",)}
-#: Boxes per constant: the thin tube (where the proofs close) and the default region (where they
-#: cannot: docs/theory.md, section 10; a small budget documents that).
-BUDGET, BUDGET_DEFAULT = 600, 30
+#: On the default region the graph enclosures of M_ST are inf on every box the budget allows: m_hi by the pencil
+#: (P2) too (finite only on boxes below ~0.05 rad: inf at 3000 boxes, measured), m_lo by the pencil (P1) with
+#: BUDGET_PENCIL boxes and the hull-aware split (a time box widens theta and theta_1 by the reference's motion).
+FORMS_DEFAULT = dict(FORMS, m_hi=("pencil",))
+#: Boxes per constant: the thin tube, the default region (N_d and rho cannot close there: docs/theory.md,
+#: section 10; a small budget documents that) and m_lo on the default region (8 ms a box).
+BUDGET, BUDGET_DEFAULT, BUDGET_PENCIL = 600, 30, 3000
 
 
 def gain_sets(results: Path) -> dict:
@@ -72,17 +78,24 @@ def sampled_row(results: Path, case: str) -> dict:
     return {}
 
 
-def prove(gains, sc, region, budget, tube2):
-    """Every constant of :data:`FORMS` on ``region`` (``theta2_tube=tube2``), as plain dicts."""
+def prove(gains, sc, region, budget, tube2, budget_pencil=None):
+    """Every constant on ``region`` (``theta2_tube=tube2``), as plain dicts: the thin tube with
+    :data:`FORMS`; the default region (``budget_pencil`` given) with :data:`FORMS_DEFAULT`, m_lo with
+    ``budget_pencil`` boxes and the hull-aware split."""
     out = {}
-    for name, forms in FORMS.items():
-        pc = prove_constants(gains, sc, region, names=[name], budget=budget, rel_tol=0.02, forms=forms,
-                             theta2_tube=tube2)
+    forms_by_name = FORMS if budget_pencil is None else FORMS_DEFAULT
+    for name, forms in forms_by_name.items():
+        big = budget_pencil is not None and name == "m_lo"
+        pc = prove_constants(gains, sc, region, names=[name], budget=budget_pencil if big else budget,
+                             rel_tol=0.02, forms=forms, theta2_tube=tube2, hull_split=big,
+                             t_scale=1.0 if big else 5.0)
         out[name] = {k: v for k, v in pc.bounds[name].to_dict().items() if k != "where"}
+        out[name]["forms"] = list(forms)
     return out
 
 
-def study_row(case: str, gains: Gains, results: Path, budget: int, budget_default: int) -> dict:
+def study_row(case: str, gains: Gains, results: Path, budget: int, budget_default: int,
+              budget_pencil: int = BUDGET_PENCIL) -> dict:
     """Sampled estimates and proved bounds on both regions for one gain set (condition 1)."""
     t0 = time.perf_counter()
     sc = Scenario.paper(1)
@@ -94,7 +107,8 @@ def study_row(case: str, gains: Gains, results: Path, budget: int, budget_defaul
     init = initial_enclosure(gains, sc)
     for label, (reg, tube2) in regions.items():
         LOG.info("%s: proving on the %s region", case, label)
-        b = prove(gains, sc, reg, budget if tube2 is not None else budget_default, tube2)
+        b = prove(gains, sc, reg, budget, tube2) if tube2 is not None else \
+            prove(gains, sc, reg, budget_default, tube2, budget_pencil)
         c = {"rho_lin": b["rho_lin"]["upper"], "rho_quad": b["rho_quad"]["upper"], "Nd": b["Nd"]["upper"],
              "m_hi": b["m_hi"]["upper"], "m_lo": -b["m_lo"]["upper"]}
         s = smp.get("norm_z0", init["norm_z0_upper"])
@@ -116,11 +130,12 @@ def fmt(x, spec=".4g"):
     return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, spec))
 
 
-def write_md(out: Path, rows: list[dict], budget: int, budget_default: int) -> None:
+def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budget_pencil: int = BUDGET_PENCIL) -> None:
     """``proved_bounds.md``: the table and the per-constant details."""
     lines = ["# Proved bounds against sampled estimates (issue 15)", "",
              ("Generated by `python studies/proved_bounds.py --out results` (test condition 1; "
-             f"{budget} boxes per constant on the thin tube, {budget_default} on the default region). *Sampled* = the gain study's sampled/IPOPT value (a lower estimate of "
+             f"{budget} boxes per constant on the thin tube, {budget_default} on the default region, "
+             f"{budget_pencil} for m_lo there; m_lo by the inverse-free pencil (M_j, J'SJ) everywhere). *Sampled* = the gain study's sampled/IPOPT value (a lower estimate of "
              "the sup over Q(t), default region). *Proved* = an upper bound (lambda1: a lower bound) by ball + affine "
              "arithmetic with branch-and-bound on a superset of the region (fiber dropped); *point* = the best value "
              "the branch-and-bound evaluated on that superset, so [point, proved] brackets its sup. *ratio* = "
@@ -149,9 +164,11 @@ def write_md(out: Path, rows: list[dict], budget: int, budget_default: int) -> N
                      for k, v in r[label]["bounds"].items()]
             lines.append(f"* {r['case']}, {label}: " + "; ".join(parts) +
                          (f"; analytic: {r[label]['analytic_failed'][0]}" if r[label]["analytic_failed"] else ""))
+    proved = [f"{r['case']} ({label})" for r in rows for label in ("default", "thin") if r[label]["analytic_proved"]]
+    verdict = (f"Analytic certificates proved: {', '.join(proved)}." if proved else
+               "No certificate of the gain study is proved")
     lines += ["", ("m_lo is stored as -inf lambda_min (its 'upper' is minus the proved lower bound). rho proved = "
-                   "rho_lin + ||z0|| rho_quad / 2 (Ntil is quadratic in z). No certificate of the gain study is proved "
-                   "(docs/theory.md, section 10).")]
+                   f"rho_lin + ||z0|| rho_quad / 2 (Ntil is quadratic in z). {verdict} (docs/theory.md, section 10).")]
     atomic_write_text(out / "proved_bounds.md", "\n".join(lines) + "\n")
 
 
@@ -161,22 +178,24 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=int, default=BUDGET, help=f"boxes per constant on the thin tube ({BUDGET})")
     ap.add_argument("--budget-default", type=int, default=BUDGET_DEFAULT,
                     help=f"boxes per constant on the default region ({BUDGET_DEFAULT})")
+    ap.add_argument("--budget-pencil", type=int, default=BUDGET_PENCIL,
+                    help=f"boxes for m_lo on the default region (pencil; {BUDGET_PENCIL})")
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     configure_progress_log(LOG, "proved_bounds", args.quiet)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stamp = source_digest(ROOT, STAMP_SOURCES, salt=f"budget={args.budget},{args.budget_default}")
+    stamp = source_digest(ROOT, STAMP_SOURCES, salt=f"budget={args.budget},{args.budget_default},{args.budget_pencil}")
     store = RowStore(out / ROWS_FILE, stamp=stamp, fresh=args.fresh)
     rows = []
     for case, gains in gain_sets(ROOT / "results").items():
         row = store.get(case)
         if row is None:
-            row = study_row(case, gains, ROOT / "results", args.budget, args.budget_default)
+            row = study_row(case, gains, ROOT / "results", args.budget, args.budget_default, args.budget_pencil)
             store.add(row)
         rows.append(row)
-    write_md(out, rows, args.budget, args.budget_default)
+    write_md(out, rows, args.budget, args.budget_default, args.budget_pencil)
     return 0
 
 

@@ -4,6 +4,7 @@
 ``affine``      affine arithmetic (first-order forms with a rigorous remainder) on the same graphs
 ``exact``       exact rational LDL^T (positive definiteness), rigorous eigenvalue bounds of ball matrices
 ``constants``   proved upper bounds of rho(s), N_d, lambda2 and a proved lower bound of lambda1 on the region
+                (M_ST's eigenvalues also by the inverse-free pencil of M_j and J_jt: ``pencil_bounds``)
 ``certificate`` the rigorous analytic / sdp checks, the certificate file and its independent checker
 (docs/theory.md, section 10).
 """
@@ -22,6 +23,7 @@ from casmm.theory.rigorous.constants import (
     FORMS,
     PROVED_NAMES,
     ProvedConstants,
+    pencil_bounds,
     prove_constants,
 )
 from casmm.theory.rigorous.exact import eig_bounds, is_positive_definite
@@ -44,6 +46,7 @@ __all__ = [
     "eig_bounds",
     "is_positive_definite",
     "mean_value",
+    "pencil_bounds",
     "prove_certificate",
     "prove_certificate_for_gains",
     "prove_constants",

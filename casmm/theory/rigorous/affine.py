@@ -27,9 +27,9 @@ import numpy as np
 from flint import arb
 
 from casmm.errors import ConfigError
-from casmm.theory.rigorous.intervals import IntervalFunction, ball, ball_bounds
+from casmm.theory.rigorous.intervals import IntervalFunction, ball_bounds
 
-__all__ = ["AffineFunction", "combine"]
+__all__ = ["AffineFunction", "FormMatrix", "combine"]
 
 _U = 8 * 2.0 ** -53           # per-operation rounding bound factor (generous: several ulps)
 _TINY = 1e-300                # underflow guard
@@ -50,7 +50,8 @@ class _Form:
         if not (math.isfinite(self.c) and math.isfinite(self.e)):
             return arb("nan")
         r = self.radius()
-        return ball(self.c - r, self.c + r) if r > 0 else arb(self.c)
+        # arb(mid, rad) is the exact ball (float c +- r could round inward by an ulp of c)
+        return arb(self.c, r) if r > 0 else arb(self.c)
 
 
 def combine(weights, forms) -> _Form:
@@ -221,3 +222,81 @@ class AffineFunction(IntervalFunction):
         if d is None:
             raise ConfigError(f"AffineFunction: no Taylor rule for operation {op}")
         return _unary(x, *d)
+
+
+# ====================================================================== matrices of affine forms (vectorised)
+class FormMatrix:
+    """An ``n x n`` matrix of affine forms as arrays: centres ``c`` (n, n), coefficients ``a`` (n, n, k),
+    remainders ``e`` (n, n). Same semantics and rounding allowances as :func:`combine`, vectorised
+    (the eigenvalue bounds of :mod:`~casmm.theory.rigorous.constants` combine thousands of forms a box)."""
+
+    __slots__ = ("a", "c", "e")
+
+    def __init__(self, c: np.ndarray, a: np.ndarray, e: np.ndarray):
+        self.c, self.a, self.e = c, a, e
+
+    @classmethod
+    def from_forms(cls, forms) -> FormMatrix:
+        """From ``n^2`` forms in column-major order (CasADi's nonzeros of a dense matrix)."""
+        n = math.isqrt(len(forms))
+        if n * n != len(forms):
+            raise ConfigError(f"FormMatrix: expected n^2 forms, got {len(forms)}")
+        c = np.array([f.c for f in forms]).reshape(n, n, order="F")
+        a = np.array([f.a for f in forms]).reshape(n, n, -1, order="F")
+        e = np.array([f.e for f in forms]).reshape(n, n, order="F")
+        return cls(c, a, e)
+
+    @property
+    def n(self) -> int:
+        return self.c.shape[0]
+
+    def _mag(self) -> np.ndarray:
+        return np.abs(self.c) + np.abs(self.a).sum(axis=-1)
+
+    def lincomb(self, w: float, other: FormMatrix | None = None, v: float = 0.0) -> FormMatrix:
+        """``w self + v other`` (float weights, exact), rounding added to the remainders (as :func:`combine`)."""
+        w, v = float(w), float(v)
+        if other is None:
+            c, a = w * self.c, w * self.a
+            mag, e = abs(w) * self._mag(), abs(w) * self.e
+            m = 1
+        else:
+            c, a = w * self.c + v * other.c, w * self.a + v * other.a
+            mag = abs(w) * self._mag() + abs(v) * other._mag()
+            e = abs(w) * self.e + abs(v) * other.e
+            m = 2
+        return FormMatrix(c, a, (e + 2 * m * _U * mag) * (1 + _U) + _TINY)
+
+    def sym(self) -> FormMatrix:
+        """``(M + M') / 2``."""
+        c = 0.5 * (self.c + self.c.T)
+        a = 0.5 * (self.a + self.a.transpose(1, 0, 2))
+        mag = 0.5 * (self._mag() + self._mag().T)
+        e = 0.5 * (self.e + self.e.T)
+        return FormMatrix(c, a, (e + 4 * _U * mag) * (1 + _U) + _TINY)
+
+    def congruence(self, Q: np.ndarray) -> FormMatrix:
+        """``Q' M Q`` for a float matrix Q (n x m). The float products ``Q_jp Q_kq`` are the weights;
+        their rounding (relative u) and the sums' (n^2 terms) are inside the ``2 n^2 U mag`` allowance
+        of :func:`combine` (U = 8u)."""
+        Q = np.asarray(Q, float)
+        W = np.einsum("jp,kq->pqjk", Q, Q)
+        aW = np.abs(W)
+        c = np.einsum("pqjk,jk->pq", W, self.c)
+        a = np.einsum("pqjk,jkl->pql", W, self.a)
+        mag = np.einsum("pqjk,jk->pq", aW, self._mag())
+        e = np.einsum("pqjk,jk->pq", aW, self.e)
+        nn = self.n * self.n
+        return FormMatrix(c, a, ((e + 2 * nn * _U * mag) * (1 + _U) + _TINY) * (1 + _U))
+
+    def balls(self) -> list[list[arb]]:
+        """Entry balls ``[c - r, c + r]``, ``r = (sum |a| + e)(1 + U)`` (nan balls if not finite)."""
+        r = (np.abs(self.a).sum(axis=-1) + self.e) * (1 + _U) + _TINY
+        out = []
+        for i in range(self.n):
+            row = []
+            for j in range(self.n):
+                c, rr = float(self.c[i, j]), float(r[i, j])
+                row.append(arb(c, rr) if math.isfinite(c) and math.isfinite(rr) else arb("nan"))
+            out.append(row)
+        return out

@@ -253,7 +253,8 @@ def check_sdp_exact(P, gains: Gains, c: dict, s: float, gamma, tau1, tau2, xi0_h
 
 def prove_certificate(gains: Gains, name: str, scenario: Scenario, region: ConfigurationRegion, s: float | None = None,
                       t_range=None, budget: int = 200, witness=None, constants: ProvedConstants | None = None,
-                      params=None, theta2_tube: float | None = None, forms=None) -> RigorousCertificate:
+                      params=None, theta2_tube: float | None = None, forms=None,
+                      hull_split: bool = False) -> RigorousCertificate:
     """Prove certificate ``name`` (``"analytic"`` or ``"sdp"``) for ``gains`` on the region.
 
     Parameters
@@ -277,6 +278,9 @@ def prove_certificate(gains: Gains, name: str, scenario: Scenario, region: Confi
         (:func:`~casmm.theory.rigorous.constants.prove_constants`).
     forms : tuple of str, optional
         Enclosures intersected per box (default all of :data:`~casmm.theory.rigorous.constants.FORMS`).
+    hull_split : bool
+        Branch-and-bound split rule (:func:`~casmm.theory.rigorous.constants.prove_constants`); recorded in
+        the file so that the checker re-proves with the same method.
 
     Returns
     -------
@@ -286,7 +290,8 @@ def prove_certificate(gains: Gains, name: str, scenario: Scenario, region: Confi
     if name not in RIGOROUS_NAMES:
         raise ConfigError(f"certificate: expected one of {RIGOROUS_NAMES} for a rigorous check, got {name!r}")
     pc = constants or prove_constants(gains, scenario, region, t_range=t_range, budget=budget, params=params,
-                                      theta2_tube=theta2_tube, **({} if forms is None else {"forms": tuple(forms)}))
+                                      theta2_tube=theta2_tube, hull_split=hull_split,
+                                      **({} if forms is None else {"forms": tuple(forms)}))
     init = initial_enclosure(gains, scenario, params)
     c = _claimed_constants(pc)
     finite = all(math.isfinite(v) for v in c.values())
@@ -380,12 +385,14 @@ def certificate_document(cert: RigorousCertificate, gains: Gains, scenario_name:
             "t_range": [float(lo), float(hi)], "ball_radius": cert.s, "budget": int(budget),
             "theta2_tube": cert.constants["enclosures"]["region"].get("theta2_tube"),
             "forms": cert.constants["enclosures"]["region"].get("forms"),
+            "hull_split": bool(cert.constants["enclosures"]["region"].get("hull_split", False)),
             "constants": cert.constants["claimed"], "enclosures": cert.constants["enclosures"]["bounds"],
             "V0": cert.constants["V0"], "P": cert.P, "multipliers": cert.multipliers,
             "eps": {"eps1": cert.eps1, "eps2": cert.eps2, "eps3": cert.eps3},
             "checks": cert.checks, "failed": cert.failed,
-            "method": "arb ball arithmetic on the error model's SX Functions with branch-and-bound (natural and "
-                      "mean-value forms); exact rational LDL^T; the region is a superset of Q(t) (fiber dropped)",
+            "method": "arb ball arithmetic on the error model's SX Functions with branch-and-bound (the forms "
+                      "listed: natural, mean-value, affine; pencil = inverse-free eigenvalue bounds of M_ST from "
+                      "M_j, J_jt, JJt, T); exact rational LDL^T; the region is a superset of Q(t) (fiber dropped)",
             "expressions_digest": cert.constants["enclosures"]["expressions_digest"], "versions": _versions()}
 
 
@@ -438,7 +445,8 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
     tube2 = doc.get("theta2_tube")
     pc = prove_constants(gains, scenario, region, t_range=t_range, budget=int(budget or doc.get("budget", 200)),
                          theta2_tube=None if tube2 is None else float(tube2),
-                         forms=tuple(doc.get("forms") or ("natural", "mean_value", "affine")))
+                         forms=tuple(doc.get("forms") or ("natural", "mean_value", "affine")),
+                         hull_split=bool(doc.get("hull_split", False)))
     proved = _claimed_constants(pc)
     claimed = {k: float(v) for k, v in doc["constants"].items()}
     for k in ("rho_lin", "rho_quad", "Nd", "m_hi"):

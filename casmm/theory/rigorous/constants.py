@@ -20,7 +20,10 @@ graph) and vanishes at z = 0, so ``Ntil = L z + 1/2 [z'H_k z]_k`` with ``L = dNt
 
 hence ``rho(s) <= A + s B / 2`` for every s with ``A = sup ||L||_2`` (bounded by
 ``min(||L||_F, sqrt(||L||_1 ||L||_inf))``) and ``B = sup sqrt(sum_k ||H_k||_F^2)``.
-M_ST eigenvalues: Weyl's inequality around the box midpoint, the midpoint's eigenvalue bounds
+M_ST eigenvalues, form ``pencil`` (:func:`pencil_bounds`): without the inverse in J^+, from the
+congruence ``v'M_ST v = n'M_j n``, ``|v|^2 = n'J'SJ n`` for ``n = J^+ T v`` (:func:`_pencil_expr`):
+``M_j - mu J'SJ >= 0`` proves ``lambda_min >= mu``, ``nu M_j <= J'SJ + s kk'`` (k spanning null J)
+proves ``lambda_max <= 1/nu``. On the graph of M_ST: Weyl's inequality around the box midpoint, the midpoint's eigenvalue bounds
 proved by exact rational LDL^T (:func:`~casmm.theory.rigorous.exact.eig_bounds`); Gershgorin
 would need the off-diagonal entries small, which they are not. N_d: the Euclidean norm of the
 entrywise enclosure. Every box enclosure is the intersection of the natural ball evaluation, the
@@ -40,12 +43,13 @@ from flint import arb
 
 from casmm.control.gains import Gains
 from casmm.errors import ConfigError
+from casmm.model import model_functions, reduced_functions
 from casmm.params import RobotParams
-from casmm.scenario import Scenario
+from casmm.scenario import Scenario, true_plant
 from casmm.store import digest
 from casmm.theory.error_model import error_model, gain_inputs
 from casmm.theory.region import ConfigurationRegion
-from casmm.theory.rigorous.affine import AffineFunction, combine
+from casmm.theory.rigorous.affine import AffineFunction, FormMatrix
 from casmm.theory.rigorous.exact import eig_bounds
 from casmm.theory.rigorous.intervals import (
     Box,
@@ -58,10 +62,14 @@ from casmm.theory.rigorous.intervals import (
 )
 
 __all__ = [
+    "ENTRY_FORMS",
+    "FORMS",
     "PROVED_NAMES",
     "ProvedConstants",
     "RegionFunctions",
     "expression_digest",
+    "pencil_bounds",
+    "pencil_lower",
     "prove_constants",
     "region_functions",
 ]
@@ -99,6 +107,7 @@ class RegionFunctions:
 
         exprs = {"M": ca.vec(M), "Nd": N_d, "L": ca.vec(ca.jacobian(Ntil, z)),
                  "H": ca.vertcat(*[ca.vec(h) for h in H])}
+        exprs["pencil_lo"], exprs["pencil_hi"] = _pencil_expr(scenario, x, s["p"], s["scales"])
         ins = [x, s["g"], s["p"], s["scales"]]
         self.fn, self.jac, self.ival, self.ijac, self.aff = {}, {}, {}, {}, {}
         for name, e in exprs.items():
@@ -123,6 +132,31 @@ class RegionFunctions:
     def digest(self) -> str:
         """sha256 of the serialized Functions: the hash of the expressions a certificate is proved on."""
         return digest(*[self.fn[k].serialize() for k in sorted(self.fn)])
+
+
+def _pencil_expr(scenario: Scenario, x, p, scales):
+    """``([vec M_j; vec J'SJ], vec kk')`` (16 + 16, 16): inverse-free bounds of the eigenvalues of M_ST.
+
+    With ``J = J_jt``, ``J^+ = J'(JJ')^-1`` (8), ``M_T = J^+' M_j J^+`` (9) and ``M_ST = T' M_T T`` (14):
+    for ``v`` in R^3 put ``n = J^+ T v`` (a joint velocity); then ``v' M_ST v = n' M_j n`` and
+    ``J n = T v``, so ``|v|^2 = n' J' S J n`` with ``S = T^-T T^-1``. Hence ``M_j - mu J'SJ >= 0``
+    implies ``lambda_min(M_ST) >= mu``. And n is orthogonal to null(J) = span(k), so
+    ``nu M_j <= J'SJ + s kk'`` (any s >= 0) implies ``lambda_max(M_ST) <= 1/nu`` (docs/theory.md,
+    section 10). Every entry is polynomial / trigonometric in q (no ``(JJ')^-1``; ``T^-1`` is the
+    model's unit-triangular T inverted by minors), from the model's own Functions M_j, J_jt, T at the
+    plant's ``p_true(t)``.
+    """
+    mf, red = model_functions(), reduced_functions(scenario.surface)
+    qq = ca.vertcat(0, 0, x[1], x[2], x[3])
+    pt, _ = true_plant(x[0], p, scales)
+    J, T = mf.J_jt(qq, pt), red.T(qq, pt)
+    Ti = ca.inv_minor(T)
+    Mj = mf.M_j(qq, pt)
+    # k spans null(J): its entries are the signed 3x3 minors of J (J k = 0 by Laplace expansion), so
+    # k k' is polynomial too and, like M_j and J'J, invariant under the heading rotation J -> R J
+    k = ca.vertcat(*[(-1) ** i * ca.det(J[:, [c for c in range(4) if c != i]]) for i in range(4)])
+    flat = lambda *ms: ca.vertcat(*[ca.vec(ca.densify(m)) for m in ms])
+    return flat(Mj, J.T @ Ti.T @ Ti @ J), flat(k @ k.T)
 
 
 _CACHE: dict = {}
@@ -168,6 +202,20 @@ class _BoxMap:
             out.append(ball(b.lo[3], b.hi[3]))
         return out
 
+    def split(self, b: Box, scale) -> tuple[Box, Box]:
+        """Bisect ``b`` along the dimension of the largest *effective* scaled width: for t, the larger of
+        its own and the width of the reference hull it adds to the angles (only splitting t shrinks that)."""
+        w = (np.asarray(b.hi) - np.asarray(b.lo)) / np.asarray(scale)
+        xb = self.balls(b)
+        hull = [2 * float(x.rad()) - (b.hi[k] - b.lo[k]) for k, x in ((1, xb[1]), (2, xb[2]))
+                + (((3, xb[3]),) if self.tube2 is not None else ())]
+        w[0] = max(w[0], max(hull))
+        j = int(np.argmax(w))
+        m = 0.5 * (b.lo[j] + b.hi[j])
+        hi1, lo2 = list(b.hi), list(b.lo)
+        hi1[j], lo2[j] = m, m
+        return Box(b.lo, tuple(hi1)), Box(tuple(lo2), b.hi)
+
     def point(self, m) -> np.ndarray:
         c = self.region.center([m[0]])[:, 0]
         return np.array([m[0], c[2] + m[1], c[3] + m[2], m[3] if self.tube2 is None else c[4] + m[3]])
@@ -188,8 +236,11 @@ def _initial_boxes(region: ConfigurationRegion, scenario: Scenario, t_range, tub
 
 
 # ---------------------------------------------------------------------- per-quantity bounds
-#: Enclosures a box bound intersects (all rigorous): natural ball evaluation, mean-value form, affine arithmetic.
-FORMS = ("natural", "mean_value", "affine")
+#: Enclosures a box bound intersects (all rigorous): natural ball evaluation, mean-value form, affine arithmetic
+#: on the constant's own graph, and (m_hi, m_lo only) the inverse-free pencil ``K - mu Q`` in affine arithmetic.
+FORMS = ("natural", "mean_value", "affine", "pencil")
+#: The forms that apply to the entries of a graph (``pencil`` is a bound of M_ST's eigenvalues only).
+ENTRY_FORMS = ("natural", "mean_value", "affine")
 
 
 def _meet(a: arb, b: arb) -> arb:
@@ -248,40 +299,111 @@ def _ldl_positive(K) -> bool:
 
 
 def lambda_min_lower_affine(forms) -> float:
-    """A proved lower bound of lambda_min(M) over the box from the affine forms of M's 9 entries.
+    """A proved lower bound of lambda_min(sym M) over the box from the affine forms of M's n^2 entries.
 
+    ``forms``: n^2 affine forms (column-major) or a :class:`~casmm.theory.rigorous.affine.FormMatrix`.
     Rotate to the float eigenvectors ``Q`` of the centre (``N = Q' sym(M) Q`` as affine forms, so the
     smallest eigen-direction sees only its own sensitivity), then prove ``N - mu Q'Q >= 0`` by ball
     LDL^T eliminating the large eigen-directions first: the last pivot is the Schur complement
     ``N11 - mu - b'(.)^-1 b``, i.e. ``lambda_1 + v'dM v - O(|dM|^2 / gap)`` instead of Weyl's
     ``lambda_1 - |dM|``. ``Q`` nonsingular (``Q'Q > 0`` checked) makes it a congruence. -inf if unproved.
     """
-    S = [[combine([0.5, 0.5], [forms[j + 3 * k], forms[k + 3 * j]]) for k in range(3)] for j in range(3)]
-    C = np.array([[S[j][k].c for k in range(3)] for j in range(3)])
-    if not np.all(np.isfinite(C)):
+    F = forms if isinstance(forms, FormMatrix) else FormMatrix.from_forms(forms)
+    S = F.sym()
+    n = S.n
+    if not np.all(np.isfinite(S.c)):
         return -math.inf
-    _, Q = np.linalg.eigh(C)
-    order = [2, 1, 0]                                   # large eigen-directions first, the smallest last
-    Q = Q[:, order]
-    N = [[combine([Q[j, p] * Q[k, q] for j in range(3) for k in range(3)], [S[j][k] for j in range(3)
-                                                                               for k in range(3)]).to_ball()
-          for q in range(3)] for p in range(3)]
-    G = [[sum((arb(float(Q[j, p])) * arb(float(Q[j, q])) for j in range(3)), arb(0)) for q in range(3)]
-         for p in range(3)]
+    _, Q = np.linalg.eigh(S.c)
+    Q = Q[:, ::-1]                                      # large eigen-directions first, the smallest last
+    N = S.congruence(Q).balls()
+    G = [[sum((arb(float(Q[j, p])) * arb(float(Q[j, q])) for j in range(n)), arb(0)) for q in range(n)]
+         for p in range(n)]
     if not _ldl_positive(G) or not all(v.is_finite() for row in N for v in row):
         return -math.inf
-    lo11 = ball_lower(N[2][2])
-    off = sum(abs_upper(N[2][j]) ** 2 for j in range(2))
-    gap = min(ball_lower(N[0][0]), ball_lower(N[1][1])) - (lo11 + 2 * math.sqrt(off))
-    mu = lo11 - (off / gap if gap > 0 else math.inf)
+    last = n - 1
+    lo11 = ball_lower(N[last][last])
+    off = sum(abs_upper(N[last][j]) ** 2 for j in range(last))
+    gap = min(ball_lower(N[j][j]) for j in range(last)) - (lo11 + 2 * math.sqrt(off)) if last else math.inf
+    # a guess only (the ball LDL^T below decides): the Schur estimate, or lo11 - |b| for a clustered spectrum
+    mu = lo11 - (off / gap if gap > 0 else math.sqrt(off))
     for _ in range(6):
         if not math.isfinite(mu):
             return -math.inf
         m = arb(mu)
-        if _ldl_positive([[N[p][q] - m * G[p][q] for q in range(3)] for p in range(3)]):
+        if _ldl_positive([[N[p][q] - m * G[p][q] for q in range(n)] for p in range(n)]):
             return mu
         mu -= max(abs(mu), 1e-12) * 0.05 + (off / gap if gap > 0 else 0.0)
     return -math.inf
+
+
+#: Relative margins below the centre's smallest generalized eigenvalue tried by :func:`pencil_lower`.
+PENCIL_STEPS = (1e-6, 1e-5, 1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 0.6, 0.9)
+#: Bisection steps between the last failed and the first proved margin.
+PENCIL_BISECT = 3
+
+
+def pencil_lower(A, B) -> float:
+    """A proved ``mu`` with ``A - mu B >= 0`` on the whole box (``-inf`` if none is found).
+
+    ``A``, ``B``: :class:`~casmm.theory.rigorous.affine.FormMatrix` (or n^2 affine forms), ``A``
+    positive definite and ``B >= 0`` at the centre; ``mu0 = 1 / lambda_max(B_c, A_c)`` is the
+    centre's smallest generalized eigenvalue of ``(A, B)`` (a float guess, any value is sound), and
+    ``mu = mu0 (1 - d)`` is proved for the first margin ``d`` of :data:`PENCIL_STEPS` for which
+    :func:`lambda_min_lower_affine` of ``A - mu B`` (float ``mu``, exact weights) is > 0.
+    """
+    from scipy.linalg import eigh
+
+    A = A if isinstance(A, FormMatrix) else FormMatrix.from_forms(A)
+    B = B if isinstance(B, FormMatrix) else FormMatrix.from_forms(B)
+    if not (np.all(np.isfinite(A.c)) and np.all(np.isfinite(B.c))):
+        return -math.inf
+    try:
+        nu = float(eigh(0.5 * (B.c + B.c.T), 0.5 * (A.c + A.c.T), eigvals_only=True)[-1])
+    except np.linalg.LinAlgError:
+        return -math.inf
+    if not nu > 0:
+        return -math.inf
+    mu0 = 1.0 / nu
+
+    def ok(d):
+        return lambda_min_lower_affine(A.lincomb(1.0, B, -mu0 * (1 - d))) > 0
+
+    prev = 0.0
+    for d in PENCIL_STEPS:
+        if ok(d):
+            for _ in range(PENCIL_BISECT):          # tighten between the last failed and the first proved margin
+                m = 0.5 * (prev + d)
+                prev, d = (prev, m) if ok(m) else (m, d)
+            return mu0 * (1 - d)
+        prev = d
+    return -math.inf
+
+
+def pencil_bounds(rf: RegionFunctions, xb, fixed, which=("lo", "hi")) -> tuple[float, float]:
+    """Proved ``(lo, hi)`` with ``lo <= lambda_min(M_ST)``, ``lambda_max(M_ST) <= hi`` on the box ``xb``.
+
+    ``lo``: :func:`pencil_lower` of ``(M_j, J'SJ)``; ``hi = 1/nu`` (arb, rounded up) with ``nu`` from
+    :func:`pencil_lower` of ``(J'SJ + s kk', M_j)``, ``s`` a float making ``s |k|^2`` equal to
+    ``lambda_max(J'SJ)`` at the centre (any s >= 0 is sound; see :func:`_pencil_expr`). ``which``
+    skips the side not asked for (returned as -inf / inf).
+    """
+    lo, hi = -math.inf, math.inf
+    f = rf.affine("pencil_lo").forms(*([xb] + list(fixed)))[0]
+    mj, jsj = FormMatrix.from_forms(f[:16]), FormMatrix.from_forms(f[16:])
+    if "lo" in which:
+        lo = pencil_lower(mj, jsj)
+    if "hi" not in which:
+        return lo, hi
+    kk = FormMatrix.from_forms(rf.affine("pencil_hi").forms(*([xb] + list(fixed)))[0])
+    k2 = float(np.trace(kk.c))
+    if not (math.isfinite(k2) and k2 > 0 and np.all(np.isfinite(jsj.c))):
+        return lo, hi
+    # s |k|^2 = lambda_max(J'SJ) at the centre: measured tightest among 0.3x-30x on a 1e-3 rad box (15.71 vs 15.70)
+    sc = float(np.linalg.eigvalsh(0.5 * (jsj.c + jsj.c.T))[-1]) / k2
+    nu = pencil_lower(jsj.lincomb(1.0, kk, sc), mj)
+    if nu > 0:
+        hi = ball_bounds(1 / arb(nu))[1]
+    return lo, hi
 
 
 def _quantity(name: str, vals) -> float:
@@ -371,7 +493,7 @@ class ProvedConstants:
 def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegion, names=PROVED_NAMES,
                     t_range=None, budget: int = 200, rel_tol: float = 1e-3, forms=FORMS,
                     t_scale: float = 5.0, params: RobotParams | None = None,
-                    theta2_tube: float | None = None) -> ProvedConstants:
+                    theta2_tube: float | None = None, hull_split: bool = False) -> ProvedConstants:
     """Branch-and-bound proofs of the constants ``names`` on the region (module docstring).
 
     Parameters
@@ -387,12 +509,17 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
         Boxes per quantity; ``rel_tol`` stops a quantity early when its enclosure is that tight.
     forms : tuple of str
         Enclosures intersected on every box (:data:`FORMS`): natural ball evaluation, the mean-value
-        form with the exact Jacobian Function, affine arithmetic (:mod:`~casmm.theory.rigorous.affine`).
+        form with the exact Jacobian Function, affine arithmetic (:mod:`~casmm.theory.rigorous.affine`),
+        and for m_hi / m_lo the inverse-free pencil (:func:`pencil_bounds`). A constant needs at least
+        one form that applies to it.
     t_scale : float
         A time width of ``t_scale`` seconds counts as 1 rad when choosing the split dimension.
     theta2_tube : float, optional
         Region-restricted variant: theta_2 within ``theta2_tube`` of the reference path's theta_2(t)
         (a tube on all three angles, the configurations the run visits) instead of its whole range.
+    hull_split : bool
+        Split boxes by their effective widths (:meth:`_BoxMap.split`: a long time box widens the
+        angles by the reference's motion) instead of the scaled box widths alone.
 
     Returns
     -------
@@ -402,6 +529,13 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
     bad = [n for n in names if n not in PROVED_NAMES]
     if bad:
         raise ConfigError(f"names: expected a subset of {PROVED_NAMES}, got {bad}")
+    forms = tuple(forms)
+    if not forms or any(f not in FORMS for f in forms):
+        raise ConfigError(f"forms: expected a non-empty subset of {FORMS}, got {forms}")
+    entry_forms = tuple(f for f in forms if f in ENTRY_FORMS)
+    for n in names:
+        if not entry_forms and not (n in ("m_hi", "m_lo") and "pencil" in forms):
+            raise ConfigError(f"forms: {forms} has no enclosure for {n} (pencil bounds m_hi and m_lo only)")
     rf = region_functions(scenario)
     g, p, scales = gain_inputs(gains, params, scenario)
     fixed = (g.tolist(), p.tolist(), scales.tolist())
@@ -417,18 +551,22 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
 
         def upper(b, src=src, name=name):
             xb = bm.balls(b)
-            u = _quantity(name, _entries(rf, src, xb, fixed, tuple(forms)))
+            u = _quantity(name, _entries(rf, src, xb, fixed, entry_forms)) if entry_forms else math.inf
             if name == "m_lo" and "affine" in forms:
                 # the rotated Schur-complement bound of lambda_min (tighter than Weyl for ill-conditioned M_ST)
                 u = min(u, -lambda_min_lower_affine(rf.affine("M").forms(*([xb] + list(fixed)))[0]))
+            if name in ("m_hi", "m_lo") and "pencil" in forms:
+                lo, hi = pencil_bounds(rf, xb, fixed, which=("hi",) if name == "m_hi" else ("lo",))
+                u = min(u, hi if name == "m_hi" else -lo)
             return u
 
         def point(m, name=name, fpt=fpt):
             v = np.asarray(fpt(bm.point(m), *fixed)).ravel(order="F")
             return _point_value(name, v)
 
-        out[name] = branch_and_bound(upper, point, boxes, scale=scale, budget=budget, rel_tol=rel_tol)
+        out[name] = branch_and_bound(upper, point, boxes, scale=scale, budget=budget, rel_tol=rel_tol,
+                                     split=(lambda b: bm.split(b, scale)) if hull_split else None)
     lo, hi = boxes[0].lo[0], boxes[-1].hi[0]
-    desc = dict(region.describe(), theta2_tube=theta2_tube, forms=list(forms))
+    desc = dict(region.describe(), theta2_tube=theta2_tube, forms=list(forms), hull_split=bool(hull_split))
     return ProvedConstants(bounds=out, t_range=(lo, hi), region=desc, digest=rf.digest(),
                            wall_s=time.perf_counter() - t0)

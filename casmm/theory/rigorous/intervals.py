@@ -372,7 +372,8 @@ class BnBResult:
                 **self.info}
 
 
-def branch_and_bound(upper_fn, point_fn, boxes, scale=None, budget: int = 200, rel_tol: float = 1e-3) -> BnBResult:
+def branch_and_bound(upper_fn, point_fn, boxes, scale=None, budget: int = 200, rel_tol: float = 1e-3,
+                     split=None) -> BnBResult:
     """Maximise over the union of ``boxes``: a proved upper bound and a point lower value of the sup.
 
     Parameters
@@ -389,6 +390,9 @@ def branch_and_bound(upper_fn, point_fn, boxes, scale=None, budget: int = 200, r
         Most boxes evaluated.
     rel_tol : float
         Stop when ``upper - lower <= rel_tol * |lower|``.
+    split : callable Box -> (Box, Box), optional
+        How a box is bisected (default :meth:`Box.split` with ``scale``); any split that covers
+        the box keeps the bound sound.
 
     Returns
     -------
@@ -414,8 +418,8 @@ def branch_and_bound(upper_fn, point_fn, boxes, scale=None, budget: int = 200, r
         if -u <= best + rel_tol * abs(best):
             break
         heapq.heappop(heap)
-        for c in b.split(scale):
-            uc = upper_fn(c)
+        for c in (b.split(scale) if split is None else split(b)):
+            uc = min(upper_fn(c), -u)             # the parent's bound holds on the child (forms are not inclusion-monotone)
             vc = point_fn(c.mid())
             n += 1
             if vc > best:

@@ -11,6 +11,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from flint import arb
 
 from casmm.control.gains import Gains
 from casmm.errors import ConfigError
@@ -158,7 +159,7 @@ def proved(small_region):
     sc, reg = small_region
     # natural + mean-value forms only: affine arithmetic on the 21k-instruction Hessian graph costs 0.13 s a box
     cert = prove_certificate(GAINS, "analytic", sc, reg, t_range=WINDOW, budget=BUDGET,
-                             forms=("natural", "mean_value"))
+                             forms=("natural", "mean_value", "pencil"), hull_split=True)
     return sc, reg, cert, certificate_document(cert, GAINS, "paper-1", reg, WINDOW, BUDGET)
 
 
@@ -195,6 +196,8 @@ def test_certificate_round_trip_is_accepted(proved, tmp_path):
     ("changed gains", "condition (29)"),
     ("changed region", "constant"),
     ("lowered eps3", "eps3"),
+    ("raised m_lo", "constant m_lo"),
+    ("lowered m_hi", "constant m_hi"),
 ])
 def test_mutations_are_rejected(proved, mutation, message):
     doc = copy.deepcopy(proved[3])
@@ -204,6 +207,10 @@ def test_mutations_are_rejected(proved, mutation, message):
         doc["gains"]["k"] = [1e5, 1e5, 1e5]
     elif mutation == "changed region":
         doc["region"]["delta"] = 3e-3
+    elif mutation == "raised m_lo":
+        doc["constants"]["m_lo"] *= 1.05
+    elif mutation == "lowered m_hi":
+        doc["constants"]["m_hi"] *= 0.95
     else:
         doc["eps"]["eps3"] *= 0.5
     res = check_certificate(doc)
@@ -325,3 +332,74 @@ def test_exact_analytic_check_agrees_with_the_float_formulas():
     assert res["eps2"] <= ub["eps2"] <= res["eps2"] * (1 + 1e-12)
     weak = dict(c, rho_lin=1e6)
     assert not check_analytic(GAINS, weak, s, V0)["ok"] and not condition29(GAINS, 1e6 + s * 750)["satisfied"]
+
+
+# ---------------------------------------------------------------------- inverse-free pencil bounds of M_ST
+def _pencil_point(rf, x, fx):
+    lo = np.asarray(rf.fn["pencil_lo"](x, *fx)).ravel()
+    kk = np.asarray(rf.fn["pencil_hi"](x, *fx)).reshape(4, 4, order="F")
+    return lo[:16].reshape(4, 4, order="F"), lo[16:].reshape(4, 4, order="F"), kk
+
+
+def test_pencil_inequalities_hold_at_random_configurations():
+    """The inequalities behind the pencil bounds, at points: k spans null(J) (J'SJ k = 0),
+    lambda_min(M_ST) >= min v'M_j v / v'J'SJ v and lambda_max(M_ST) <= max v'M_j v / v'(J'SJ + s kk')v."""
+    from scipy.linalg import eigh
+    sc = Scenario.paper(1)
+    rf = region_functions(sc)
+    g, p, s = gain_inputs(Gains.paper(), None, sc)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = np.array([rng.uniform(0, 12), rng.uniform(-3, 3), rng.uniform(-2, 2), rng.uniform(-1.2, 0.38)])
+        M = np.asarray(rf.fn["M"](x, g, p, s)).reshape(3, 3, order="F")
+        ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+        Mj, JSJ, kk = _pencil_point(rf, x, (g, p, s))
+        assert np.abs(JSJ @ kk).max() <= 1e-12 * np.abs(JSJ).max() * np.abs(kk).max() * 16
+        nu = eigh(JSJ, Mj, eigvals_only=True)[-1]          # 1 / min v'M_j v / v'J'SJ v
+        assert 0.99 * ev[0] <= 1 / nu <= ev[0] * (1 + 1e-9)   # measured: equal to 4e-5 relative on the region
+        for sfac in (0.1, 1.0, 10.0):
+            B2 = JSJ + sfac * np.linalg.eigvalsh(JSJ)[-1] / np.trace(kk) * kk
+            assert eigh(Mj, B2, eigvals_only=True)[-1] >= ev[-1] * (1 - 1e-9)
+
+
+def test_pencil_bounds_enclose_samples_where_the_graph_enclosure_fails():
+    from casmm.theory.rigorous.affine import AffineFunction
+    from casmm.theory.rigorous.constants import lambda_min_lower_affine, pencil_bounds
+    sc = Scenario.paper(1)
+    rf = region_functions(sc)
+    g, p, s = gain_inputs(Gains.paper(), None, sc)
+    fx = (g.tolist(), p.tolist(), s.tolist())
+    c, w = np.array([1.0, 0.5, 0.3, -0.4]), 3e-2
+    xb = [ball(1.0, 1.01)] + [ball(v - w, v + w) for v in c[1:]]
+    lo, hi = pencil_bounds(rf, xb, fx)
+    assert lambda_min_lower_affine(AffineFunction(rf.fn["M"]).forms(xb, *fx)[0]) == -math.inf
+    rng = np.random.default_rng(2)
+    ev = []
+    for _ in range(100):
+        x = np.r_[rng.uniform(1.0, 1.01), c[1:] + rng.uniform(-w, w, 3)]
+        ev.append(np.linalg.eigvalsh(np.asarray(rf.fn["M"](x, g, p, s)).reshape(3, 3, order="F")))
+    ev = np.array(ev)
+    assert 0.15 < lo <= ev[:, 0].min()          # measured 0.176 against 0.197
+    assert ev[:, -1].max() <= hi                 # inf on this box: the small eigenvalue of J'J (5e-3) is not resolved
+    w = 3e-3                                     # ... on a 3e-3 rad box it is, within 2 %
+    xb = [ball(1.0, 1.01)] + [ball(v - w, v + w) for v in c[1:]]
+    _, hi = pencil_bounds(rf, xb, fx, which=("hi",))
+    top = max(np.linalg.eigvalsh(np.asarray(rf.fn["M"](np.r_[rng.uniform(1.0, 1.01), c[1:] + rng.uniform(-w, w, 3)],
+                                                        g, p, s)).reshape(3, 3, order="F"))[-1] for _ in range(100))
+    assert top <= hi < 1.05 * top
+
+
+def test_form_matrix_congruence_contains_the_exact_product():
+    """Q' M Q of FormMatrix against arb products of the entry balls at sample points of the noise symbols."""
+    from casmm.theory.rigorous.affine import FormMatrix
+    rng = np.random.default_rng(4)
+    n, k = 3, 4
+    F = FormMatrix(rng.standard_normal((n, n)), 1e-3 * rng.standard_normal((n, n, k)), np.full((n, n), 1e-6))
+    Q = rng.standard_normal((n, n))
+    N = F.congruence(Q).balls()
+    for _ in range(50):
+        eps = rng.uniform(-1, 1, k)
+        M = F.c + F.a @ eps + 1e-6 * rng.uniform(-1, 1, (n, n))
+        exact = [[sum((arb(float(Q[j, p_])) * arb(float(M[j, kk])) * arb(float(Q[kk, q_]))
+                       for j in range(n) for kk in range(n)), arb(0)) for q_ in range(n)] for p_ in range(n)]
+        assert all(N[i][j].contains(exact[i][j]) for i in range(n) for j in range(n))
