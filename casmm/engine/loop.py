@@ -516,13 +516,9 @@ class EngineLoop:
         """Actuate stage: the controller's torque for the measured force, then the joint torques
         (saturated; through the cascade in ``cascade`` mode). Changes no state."""
         tau_c, xc_dot = split.at(lam)
-        tau_sat = np.clip(tau_c, -run.lim, run.lim)
         if self.options.mode == "torque":
-            return Actuation(tau_sat, tau_c, xc_dot, None)
-        # the rate command is what the model does under the torque the motors can give: from the
-        # unclipped torque the commanded velocity runs away during the initial transient and the
-        # cascade's integrators wind up (condition 1, hand-derived gains: tipped over at 8.75 s)
-        nudot = run.rate(meas.q_meas, meas.nu_meas, tau_sat, lam, run.p_nom)[0]
+            return Actuation(np.clip(tau_c, -run.lim, run.lim), tau_c, xc_dot, None)
+        nudot = run.rate(meas.q_meas, meas.nu_meas, tau_c, lam, run.p_nom)[0]
         P = self.params
         tau, nxt = cascade_step(self.options.cascade, run.cascade, meas.q_meas, meas.nu_meas, nudot,
                                 self.dt_control, P.r_w, P.l, run.lim)
