@@ -86,7 +86,12 @@ def test_mujoco_is_an_extra_that_test_includes():
     extras = PYPROJECT["project"]["optional-dependencies"]
     assert not [d for d in deps if d.startswith("mujoco")]  # the core works without the engine
     assert extras["engine"] == ["mujoco>=3.1"]
-    assert "casmm[engine]" in extras["test"] and any(d.startswith("hypothesis") for d in extras["test"])
+    self_extras = {e.strip() for d in extras["test"] if d.startswith("casmm[") for e in d[6:-1].split(",")}
+    # the test extra pulls the engine, the sweep store + Dask and arb (the proved bounds)
+    assert {"engine", "dask", "rigorous"} <= self_extras and any(d.startswith("hypothesis") for d in extras["test"])
+    assert "casmm[sweep]" in extras["dask"] and any(d.startswith("pyarrow") for d in extras["sweep"])
+    assert any(d.startswith("python-flint") for d in extras["rigorous"])
+    assert not [d for d in deps if d.startswith(("dask", "distributed", "pyarrow", "python-flint"))]
     # make test / make reproduce install the test extra, hence the engine
     makefile = (ROOT / "Makefile").read_text()
     assert "-e '.[test]'" in makefile

@@ -9,6 +9,14 @@
 (docs/theory.md, section 10).
 """
 
+try:  # every proof below runs in arb / fmpq: a clear error instead of a traceback from deep inside
+    import flint  # noqa: F401
+except ImportError:  # pragma: no cover - the test extra installs it
+    from casmm.errors import MissingDependencyError
+
+    raise MissingDependencyError("casmm.theory.rigorous (proved bounds, casmm check-certificate, verify "
+                                 "--certificate-out) needs python-flint: pip install 'casmm[rigorous]'") from None
+
 from casmm.theory.rigorous.affine import AffineFunction
 from casmm.theory.rigorous.certificate import (
     RIGOROUS_NAMES,

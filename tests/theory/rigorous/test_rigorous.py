@@ -403,3 +403,16 @@ def test_form_matrix_congruence_contains_the_exact_product():
         exact = [[sum((arb(float(Q[j, p_])) * arb(float(M[j, kk])) * arb(float(Q[kk, q_]))
                        for j in range(n) for kk in range(n)), arb(0)) for q_ in range(n)] for p_ in range(n)]
         assert all(N[i][j].contains(exact[i][j]) for i in range(n) for j in range(n))
+
+
+def test_without_python_flint_the_error_names_the_extra(monkeypatch):
+    import importlib
+    import sys
+
+    from casmm.errors import MissingDependencyError
+
+    monkeypatch.setitem(sys.modules, "flint", None)     # what `import flint` sees when it is not installed
+    for name in [m for m in sys.modules if m.startswith("casmm.theory.rigorous")]:
+        monkeypatch.delitem(sys.modules, name)
+    with pytest.raises(MissingDependencyError, match=r"casmm\[rigorous\]"):
+        importlib.import_module("casmm.theory.rigorous")
