@@ -176,7 +176,7 @@ def _run_sampled(args) -> int:
             "sensor": sensor.to_dict()}
     if validate is not None:
         prov["validation_gap"] = report["validation"]["gap"]
-    feasible = best.status in FEASIBLE
+    feasible = best.status in FEASIBLE and not _proof_gate(args, best, report, progress)
     written = feasible or args.write_infeasible
     if written:
         best.gains.to_file(out_path, **prov)
@@ -197,6 +197,28 @@ def _run_sampled(args) -> int:
         if "baseline" in runs:
             print(f"derivative-free baseline at equal wall time: objective {runs['baseline'].objective:.4g}")
     return EXIT_OK if feasible else EXIT_NEGATIVE
+
+
+def _proof_gate(args, best, report: dict, progress) -> str:
+    """``--require-certificate NAME``: prove the result's certificate rigorously on the region of its
+    own run (:func:`casmm.theory.rigorous.prove_certificate_for_gains`). Returns ``""`` when no proof
+    is asked for or the proof holds, else why not; then ``best.status`` says so and the result is
+    infeasible (exit 4, no file without --write-infeasible). A sampled "valid" never passes."""
+    name = getattr(args, "require_certificate", None)
+    if not name:
+        return ""
+    from casmm.theory.rigorous import prove_certificate_for_gains
+
+    if progress is not None:   # (None with --quiet)
+        progress(f"proving the {name} certificate of the result rigorously ({args.proof_budget} boxes per constant)")
+    cert = prove_certificate_for_gains(best.gains, name, budget=args.proof_budget)
+    report["proof"] = {"certificate": name, "rigorous": bool(cert.rigorous), "valid": bool(cert.valid),
+                       "eps3": cert.eps3, "failed": list(cert.failed), "budget": args.proof_budget}
+    if cert.rigorous:
+        return ""
+    why = f"--require-certificate {name}: not proved ({'; '.join(map(str, cert.failed)) or 'no proof'})"
+    best.status = why if not best.status or best.status in FEASIBLE else f"{best.status}; {why}"
+    return why
 
 
 def _run(args) -> int:
@@ -254,7 +276,7 @@ def _run(args) -> int:
         from casmm.control.gains import NULL_SPACE_KEY, null_space_to_dict
 
         prov[NULL_SPACE_KEY] = null_space_to_dict(null_space, ns_gains)
-    feasible = best.status in FEASIBLE
+    feasible = best.status in FEASIBLE and not _proof_gate(args, best, report, progress)
     written = feasible or args.write_infeasible
     if written:
         best.gains.to_file(out_path, **prov)
@@ -282,6 +304,11 @@ def add_parser(sub) -> None:
                    help="bound (minimise a certificate's eps3) or tracking (weighted RMSE/TV/TEC with exact gradients)")
     p.add_argument("--certificate", default=None, choices=list(CERTIFICATE_CHOICES),
                    help="bound: the certificate minimised (default analytic); tracking: required of the result")
+    p.add_argument("--require-certificate", default=None, choices=["analytic"], metavar="NAME",
+                   help="keep the result only if certificate NAME (analytic) is proved rigorously on the region of "
+                        "its own run (ball arithmetic, exact rationals; docs/theory.md section 10); else exit 4")
+    p.add_argument("--proof-budget", type=whole(10, 100_000), default=200, metavar="N",
+                   help="with --require-certificate: branch-and-bound boxes per constant (default 200)")
     p.add_argument("--max-peak-torque", type=real(0, unit="N m"), default=None,
                    help="torque budget on the simulated peak |tau| (N m)")
     p.add_argument("--out", required=True, type=path_arg("a gains JSON file name"),
