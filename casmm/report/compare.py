@@ -33,9 +33,10 @@ from pathlib import Path
 __all__ = ["FILES", "RULES", "Rules", "Difference", "FileComparison", "compare_text", "compare_results",
            "read_git_file", "format_report"]
 
-#: The files of results/ whose every metric must be unchanged (the issue's list plus gain_study.md).
+#: The files of results/ whose every metric must be unchanged (the issue's list plus gain_study.md and the
+#: seeded sweep, whose numbers do not depend on the executor: checked local vs process pool).
 FILES = ("table6.csv", "summary.json", "fidelity.md", "gain_study.csv", "gain_study.md", "embedded_study.md",
-         "engine_validation.json")
+         "engine_validation.json", "sweep.md")
 
 #: JSON keys / CSV columns that hold wall-clock measurements (never compared).
 TIMING_KEYS = ("wall_s", "real_time_factor", "timestamp", "generated_utc", "elapsed_s")
