@@ -523,6 +523,18 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
     entry = cache_dir / key
     so_path = entry / f"lib{f.name()}.so"
 
+    return _cached(entry, so_path, lambda: _load_checked(f, so_path),
+                   lambda: _build(f.name(), source, cc, flags, cache_dir, entry, verbose), cache_dir, cc, flags,
+                   verbose)
+
+
+def _cached(entry: Path, so_path: Path, load, produce, cache_dir: Path, cc: list[str], flags: tuple[str, ...],
+            verbose: bool, hit: str = "cache hit") -> ca.Function:
+    """The one cache protocol of :func:`compile_function` and :func:`compile_keyed`.
+
+    ``load() -> (Function | None, reason)`` loads ``so_path`` if it passes its checks;
+    ``produce()`` builds and publishes it (called under the entry's lock, only on a miss).
+    """
     if str(cache_dir) not in _swept:
         _swept.add(str(cache_dir))
         _sweep_temps(cache_dir, verbose)
@@ -530,9 +542,9 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
     # Fast path without the lock: a present .so was published complete, and is loaded only if it
     # still has the size and sha256 recorded when it was built.
     if so_path.is_file():
-        g, _ = _load_checked(f, so_path)
+        g, _ = load()
         if g is not None:
-            _say(verbose, f"cache hit {so_path}")
+            _say(verbose, f"{hit} {so_path}")
             return g
 
     try:
@@ -550,19 +562,20 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
             _say(verbose, f"no file locking in {cache_dir}; compiling unlocked")
         if so_path.is_file():
             # checked again under the lock: another process may have rebuilt it meanwhile
-            g, reason = _load_checked(f, so_path)
+            g, reason = load()
             if g is not None:
                 _say(verbose, f"compiled by another process: {so_path}")
                 return g
             if reason.startswith("no integrity record"):
                 _say(verbose, f"rebuilding cache entry without integrity record {so_path}")
             else:
+                # stacklevel 3: the caller of compile_function / compile_keyed
                 warnings.warn(f"casmm.compiled: damaged cache entry {so_path} ({reason}); rebuilding it",
-                              DamagedCacheWarning, stacklevel=2)
+                              DamagedCacheWarning, stacklevel=3)
             so_path.unlink()
         _sweep_temps(cache_dir, verbose)
-        _build(f.name(), source, cc, flags, cache_dir, entry, verbose)
-    g, reason = _load_checked(f, so_path)
+        produce()
+    g, reason = load()
     if g is None:
         raise CompileError(f"compiled library {so_path} {reason} "
                            f"(compiler {shlex.join(cc)}, flags {shlex.join(flags)})")
@@ -642,49 +655,18 @@ def compile_keyed(key: str, build, *, name: str, flags: tuple[str, ...] = ("-O1"
     cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     entry = cache_dir / _cache_key(f"keyed\0{name}\0{bool(with_derivatives)}\0{key}", cc, flags)
     so_path = entry / f"lib{name}.so"
-    if str(cache_dir) not in _swept:
-        _swept.add(str(cache_dir))
-        _sweep_temps(cache_dir, verbose)
-    if so_path.is_file():
-        g, _ = _load_keyed(name, so_path)
-        if g is not None:
-            _say(verbose, f"cache hit (keyed) {so_path}")
-            return g
-    try:
-        entry.mkdir(parents=True, exist_ok=True)
-        lock = open(entry / ".lock", "a")
-    except OSError as exc:
-        raise _not_writable(cache_dir, exc) from None
-    with lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-        except OSError:
-            _say(verbose, f"no file locking in {cache_dir}; compiling unlocked")
-        if so_path.is_file():
-            g, reason = _load_keyed(name, so_path)
-            if g is not None:
-                _say(verbose, f"compiled by another process: {so_path}")
-                return g
-            if reason.startswith("no integrity record"):
-                _say(verbose, f"rebuilding cache entry without integrity record {so_path}")
-            else:
-                warnings.warn(f"casmm.compiled: damaged cache entry {so_path} ({reason}); rebuilding it",
-                              DamagedCacheWarning, stacklevel=2)
-            so_path.unlink()
+
+    def produce():
         f = build()
         if not isinstance(f, ca.Function) or f.is_null() or f.name() != name:
             raise TypeError(f"build: expected a casadi.Function named {name!r}, got "
                             f"{f.name() if isinstance(f, ca.Function) else type(f).__name__!r}")
         derivs, jac_sparsity = _derivative_plan(f, bool(with_derivatives))
-        source = _c_source(f, derivs, jac_sparsity)
-        _sweep_temps(cache_dir, verbose)
-        _build(name, source, cc, flags, cache_dir, entry, verbose,
+        _build(name, _c_source(f, derivs, jac_sparsity), cc, flags, cache_dir, entry, verbose,
                extra={so_path.name + _IFACE_SUFFIX: _interface(f)})
-    g, reason = _load_keyed(name, so_path)
-    if g is None:
-        raise CompileError(f"compiled library {so_path} {reason} "
-                           f"(compiler {shlex.join(cc)}, flags {shlex.join(flags)})")
-    return g
+
+    return _cached(entry, so_path, lambda: _load_keyed(name, so_path), produce, cache_dir, cc, flags, verbose,
+                   hit="cache hit (keyed)")
 
 
 def function_key(f: ca.Function) -> str:
