@@ -131,7 +131,7 @@ def model_rate_function(surface) -> ca.Function:
     f, r = model_functions(), reduced_functions(surface)
     q, nu, tau = ca.SX.sym("q", 5), ca.SX.sym("nu", 4), ca.SX.sym("tau", 4)
     lam, p = ca.SX.sym("lam"), ca.SX.sym("p", len(PARAM_NAMES))
-    rhs = f.B_j(q, p) @ tau - f.C_j(q, nu, p) @ nu - f.N_j(q, nu, p) + f.J_jt(q, p).T @ r.A_a(q, p).T @ lam
+    rhs = f.B_j(q, p) @ tau - f.C_j_nu(q, nu, p) - f.N_j(q, nu, p) + f.J_jt(q, p).T @ r.A_a(q, p).T @ lam
     return ca.Function("casmm_model_rate", [q, nu, tau, lam, p], [ca.solve(f.M_j(q, p), rhs)],
                        ["q", "nu", "tau", "lam", "p"], ["nudot"], {"cse": True})
 

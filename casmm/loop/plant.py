@@ -126,6 +126,14 @@ class TaskPlant(Plant):
         xdot = ca.vertcat(self.model.S(q, p) @ nu, nu[0:2], udd)
         return xdot, lam + lam_ext
 
+    def gap(self, x, p):
+        """``u2`` and ``u2'``; the rate is the state's own ``u'_2`` (no self-motion: ``T^-1 J J^+ T = I``).
+
+        The same numbers as :meth:`Plant.gap` up to round-off, without the pseudo-inverse and the
+        Jacobian that the generic form evaluates (~150 operations of every step's contact test).
+        """
+        return self.reduced.u(x[0:5], p)[2], x[9]
+
     def project(self, x, p, bilateral):
         """State on the constraint: q projected, normal velocity removed by a plastic impulse.
 
@@ -171,7 +179,7 @@ class JointPlant(Plant):
         q, nu = x[0:5], x[7:11]
         Bj = f.B_j(q, p)
         w = f.J_jt(q, p).T @ r.A_a(q, p).T + Bj @ tau_lam
-        rhs = Bj @ tau0 - f.C_j(q, nu, p) @ nu - f.N_j(q, nu, p) - f.d_j(q, d, p) + w * lam_ext
+        rhs = Bj @ tau0 - f.C_j_nu(q, nu, p) - f.N_j(q, nu, p) - f.d_j(q, d, p) + w * lam_ext
         G, drift, ud2 = self._constraint_rows(q, nu, p)
         cdd = -drift - 2 * beta * ud2 - beta ** 2 * r.u(q, p)[2]
         nud, lam = self._solve(f.M_j(q, p), w, rhs, G, cdd, contact)

@@ -107,6 +107,11 @@ def _core_expressions():
     F_at = ca.substitute(F, qd, qd_nu)
     M_j = symmetrize(S.T @ M @ S)
     C_j = S.T @ (M @ Sdot + C_at @ S)
+    # the vector C_j nu without the Christoffel matrix: the Coriolis/centripetal vector of eq. (1)
+    # is c(q, q') = (d/dq dKE/dq') q' - dKE/dq (Euler-Lagrange at q'' = 0), ~half the operations of
+    # C(q, q') q' and the term every RK4 stage of both plants needs (tested equal to C_j @ nu)
+    c_vec = ca.jtimes(ca.gradient(KE, qd), q, qd) - ca.gradient(KE, q)
+    C_j_nu = S.T @ (M @ (Sdot @ nu) + ca.substitute(c_vec, qd, qd_nu))
     N_j = S.T @ (G + F_at)
     B_j = S.T @ B
     d_j = S.T @ d
@@ -117,7 +122,7 @@ def _core_expressions():
     d_T = task["J_jt_pinv"].T @ d_j
 
     e = dict(KE=KE, PE=PE, M=M, C=C, G=G, F=F, N=G + F, B=B, A_v=nh.A_v(q, P), S_v=nh.S_v(q, P), S=S,
-             Sdot=Sdot, M_j=M_j, C_j=C_j, N_j=N_j, B_j=B_j, d_j=d_j, X_T=X_T,
+             Sdot=Sdot, M_j=M_j, C_j=C_j, C_j_nu=C_j_nu, N_j=N_j, B_j=B_j, d_j=d_j, X_T=X_T,
              Xdot_T=task["J_jt"] @ nu, d_T=d_T, bodies=kin.body_points(q, P),
              wheel_rates=nh.wheel_rates(q, qd, P), **task)
     return e
@@ -133,8 +138,8 @@ def model_functions() -> FunctionSet:
         ``M(q,p)``, ``C(q,qd,p)``, ``G(q,p)``, ``F(qd,p)``, ``N(q,qd,p)``,
         ``B(q,p)``, ``A_v(q,p)``, ``S_v(q,p)``, ``S(q,p)``, ``Sdot(q,nu,p)``,
         ``kinetic(q,qd,p)``, ``potential(q,p)``, ``wheel_rates(q,qd,p)``,
-        ``M_j(q,p)``, ``C_j(q,nu,p)``, ``N_j(q,nu,p)``, ``B_j(q,p)``,
-        ``d_j(q,d,p)``, ``X_T(q,p)``, ``Xdot_T(q,nu,p)``, ``bodies(q,p)``,
+        ``M_j(q,p)``, ``C_j(q,nu,p)``, ``C_j_nu(q,nu,p)`` (the vector ``C_j nu``, the plants' form),
+        ``N_j(q,nu,p)``, ``B_j(q,p)``, ``d_j(q,d,p)``, ``X_T(q,p)``, ``Xdot_T(q,nu,p)``, ``bodies(q,p)``,
         ``J_jt(q,p)``, ``Jdot_jt(q,nu,p)``, ``J_jt_pinv(q,p)``, ``JJt(q,p)``,
         ``M_T(q,p)``, ``C_T(q,nu,p)``, ``N_T(q,nu,p)``, ``B_T(q,p)``, ``d_T(q,d,p)``.
     """
@@ -150,6 +155,7 @@ def model_functions() -> FunctionSet:
         "kinetic": ({"q": q, "qd": qd, "p": p}, "KE"), "potential": ({"q": q, "p": p}, "PE"),
         "wheel_rates": ({"q": q, "qd": qd, "p": p}, "wheel_rates"),
         "M_j": ({"q": q, "p": p}, "M_j"), "C_j": ({"q": q, "nu": nu, "p": p}, "C_j"),
+        "C_j_nu": ({"q": q, "nu": nu, "p": p}, "C_j_nu"),
         "N_j": ({"q": q, "nu": nu, "p": p}, "N_j"), "B_j": ({"q": q, "p": p}, "B_j"),
         "d_j": ({"q": q, "d": d, "p": p}, "d_j"),
         "X_T": ({"q": q, "p": p}, "X_T"), "Xdot_T": ({"q": q, "nu": nu, "p": p}, "Xdot_T"),
@@ -192,7 +198,7 @@ def reduced_functions(surface: Surface) -> FunctionSet:
     # task plant: T^T [M_T T' u' + J^+T (C_j nu - M_j J^+ J' nu)], without forming
     # the 3x3 C_ST (which needs the full Christoffel matrix products).
     Jp = e["J_jt_pinv"]
-    Cj_nu = e["C_j"] @ nu
+    Cj_nu = e["C_j_nu"]
     C_ST_udot = r["T"].T @ (e["M_T"] @ (r["Tdot"] @ udot)
                             + Jp.T @ (Cj_nu - e["M_j"] @ (Jp @ (e["Jdot_jt"] @ nu))))
     qp, qnp, qdp = {"q": q, "p": p}, {"q": q, "nu": nu, "p": p}, {"q": q, "d": d, "p": p}

@@ -114,12 +114,24 @@ def _joint_sampled(condition, rate):
 def test_joint_plant_with_the_term_is_not_stable_at_1khz():
     """The derived limit (docs/control.md "Null space"): the held-torque velocity loop of the joint plant
     needs lambda_max/2 = 1261 Hz (condition 1) / 2144 Hz (condition 2); the term, decoupled from the
-    task by construction, cannot lower it. At 1 kHz the run blows up after the contact release."""
+    task by construction, cannot lower it. At 1 kHz the run blows up after the contact release.
+
+    "Blows up": the joint speed leaves its normal range (<= 21 rad/s) by more than two orders of
+    magnitude after T2 = 9 s (free motion, lightest inertia) and not before. Whether the excursion
+    then reaches the divergence limit (1e8) or the saturating geometry turns it back is decided by
+    round-off (condition 1 did with the Christoffel form of C_j nu, peaking at 1.1e4 rad/s, and
+    does not with the kinetic-energy form, peaking at 1.1e4 rad/s too), so the test asserts the
+    instability, not the NaN."""
     for cond in (1, 2):
         with np.errstate(all="ignore"):
             res = _joint_sampled(cond, 1000).run(_backend(), check=False)
         k = res.provenance["diverged_at"]
-        assert k is not None and 8.9 < k * 1e-3 < 10.0     # after T2 = 9 s (free motion, lightest inertia)
+        speed = np.abs(np.asarray(res.nu)).max(axis=1)
+        t = np.asarray(res.t).ravel()
+        assert np.nanmax(speed[t < 8.9]) < 25.0
+        blown = ~(speed < 2.5e3)                              # NaN counts as blown up
+        assert blown.any() and 8.9 < t[np.argmax(blown)] < 10.0
+        assert k is None or 8.9 < k * 1e-3 < 10.0
 
 
 def test_joint_plant_with_the_term_is_stable_above_the_derived_limit():

@@ -134,3 +134,23 @@ def test_parameter_vector_really_drives_the_model(mm, q0):
     dM = ca.Function("dM", [p], [ca.jacobian(mm.fn.M(q0, p)[4, 4], p)])
     from casmm import PARAM_NAMES
     assert float(dM(light)[PARAM_NAMES.index("m_2")]) == pytest.approx(mm.params.l_2 ** 2, rel=1e-12)
+
+
+def test_C_j_nu_from_the_kinetic_energy_equals_the_christoffel_product(mm, rng):
+    """``C_j_nu`` (Euler-Lagrange on KE, the plants' form) is ``C_j nu`` of the Christoffel matrix.
+
+    Two derivations of the same vector: each entry is a sum of O(10) products of O(1) terms,
+    so they agree to a few ulps of the largest term (1e-13 absolute on entries of O(1-10)).
+    """
+    pv = mm.params.vector()
+    for q, nu in random_states(rng, 50):
+        nu = nu * rng.uniform(0.1, 10.0)  # quadratic in nu: check the scaling too
+        ref = (np.asarray(mm.fn.C_j(q, nu, pv)) @ nu).ravel()
+        got = np.asarray(mm.fn.C_j_nu(q, nu, pv)).ravel()
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-13 * max(1.0, np.abs(ref).max()))
+    f = mm.fn
+    cheap = ca.Function("a", f.C_j_nu.sx_in(), [f.C_j_nu(*f.C_j_nu.sx_in())], {"cse": True})
+    qs, nus, ps = f.C_j_nu.sx_in()
+    full = ca.Function("b", [qs, nus, ps], [f.C_j(qs, nus, ps) @ nus], {"cse": True})
+    # the reason for the second form: it must stay clearly cheaper (ops, not time: deterministic)
+    assert cheap.n_instructions() < 0.75 * full.n_instructions()
