@@ -124,6 +124,25 @@ def _metric_update(a: dict, k, t, x_next, o: dict, n_x: int) -> dict:
     return {name: upd[name] for name, _, _ in _ACC}
 
 
+def nested_fold(F: ca.Function, n: int, base: int = 10) -> ca.Function:
+    """``F`` applied ``n`` times to its one input (``F.fold(n)``), as folds of folds of ``base`` steps.
+
+    ``Function.fold(n)`` is a ``mapaccum`` that keeps every intermediate accumulator: for a
+    12,000-step run of a 108-entry accumulator its generated code writes a 108 x 10,000 work
+    array (8.6 MB per run and thread, beyond the L2 cache, copied level by level). A fold of
+    folds keeps ``base`` columns per level, ~35 kB in all, and evaluates the same operations
+    in the same order (bit-identical results, tested).
+    """
+    if n <= base:
+        return F.fold(n)
+    inner = nested_fold(F, base, base)
+    outer = nested_fold(inner, n // base, base)
+    if n % base == 0:
+        return outer
+    acc = ca.MX.sym("acc", F.sparsity_in(0))
+    return ca.Function(f"{F.name()}_fold{n}", [acc], [F.fold(n % base)(outer(acc))])
+
+
 @functools.lru_cache(maxsize=8)
 def _cached_run_function(loop: ClosedLoop) -> ca.Function:
     return batch_run_function(loop)
@@ -166,7 +185,7 @@ def batch_run_function(loop: ClosedLoop) -> ca.Function:
     S_next = update(A[sum(s for _, s in head):], k, x_next, *[o[name] for name in used])
     acc_step = ca.Function("casmm_run_step", [A], [ca.vertcat(x_next, k + 1, A[n_x + 1:sum(s for _, s in head)],
                                                               S_next)], ["acc"], ["acc_next"])
-    horizon = acc_step.fold(n)
+    horizon = nested_fold(acc_step, n)
 
     x0, g = ca.MX.sym("x0", n_x), ca.MX.sym("g", n_g)
     pc, pp, scl = ca.MX.sym("p_ctrl", n_p), ca.MX.sym("p_plant", n_p), ca.MX.sym("scales", 2)

@@ -248,7 +248,10 @@ class ClosedLoop:
         # evaluated lazily: the projection runs only at the (one or few) contact onsets
         on_contact = onset_projection(self.plant, bilateral=opts.contact == "scheduled")
 
-        lam0, tau0 = ca.SX.sym("lam0"), ca.SX.sym("tau0", 4)
+        # the step's first RK4 stage also returns the step's outputs: what they share with the
+        # stage (q, nu from the plant state, the end-effector kinematics) is then computed once
+        # per step instead of again in a separate outputs Function (~270 of ~6,700 ops per step)
+        xd0, lam0, tau0 = self._closed_loop_rhs(x, t, {k: full_ref[k] for k, _ in REF_KEYS}, *args, c)
         q, nu = self.plant.measure(xp, p_plant)
         f_m, red = model_functions(), reduced_functions(sc.surface)
         outs = {"t": t, "tau": tau0, "lambda_h": lam0, "lambda_d": ref["lambda_d"],
@@ -257,8 +260,8 @@ class ClosedLoop:
                 "contact": x[-1], "Theta": red.Theta(q, p_plant),
                 "nonholonomic": f_m.A_v(q, p_plant) @ (f_m.S(q, p_plant) @ nu)[0:3]}
         out_names = [n for n, _ in OUTPUTS if n in outs]
-        outputs_fn = ca.Function("casmm_outputs", [x, t, full_ref_v, *args, lam0, tau0],
-                                 [outs[n] for n in out_names], {"cse": True})
+        stage_first = ca.Function("casmm_stage_first", [x, t, full_ref_v, *args, c],
+                                  [xd0, lam0, tau0] + [outs[n] for n in out_names], {"cse": True})
 
         # ---- MX step: contact logic, lazy projection, RK4 over the SX stage
         X = ca.MX.sym("x", self.n_x)
@@ -282,12 +285,13 @@ class ClosedLoop:
         def refs(i, ti):  # the reference at the sub-step's start, mid-point and end
             return (r0 if i == 0 else ref_at(ti),), (ref_at(ti + h / 2),), (ref_at(ti + h),)
 
-        X1, (lam0_m, tau0_m) = rk4_substeps(lambda xs, ti, r: self.stage(xs, ti, r, *A, new_m), X0, Tm, h,
-                                            opts.substeps, refs)
+        X1, (lam0_m, tau0_m, *outs_m) = rk4_substeps(
+            lambda xs, ti, r: self.stage(xs, ti, r, *A, new_m), X0, Tm, h, opts.substeps, refs,
+            first_stage=lambda xs, ti: stage_first(xs, ti, R0, *A, new_m))
         if opts.force_measurement == "delayed":
             i = npl + nc  # the sample taken now is what the next step sees
             X1 = ca.vertcat(X1[0:i], lam0_m, X1[i + 1:])
-        o = dict(zip(out_names, outputs_fn(X0, Tm, R0, *A, lam0_m, tau0_m)))
+        o = dict(zip(out_names, outs_m))
         o.update(gap_before=gap_m, vn_before=vn_m)
         self.step = ca.Function("casmm_step", [X, Tm, *A], [X1] + [o[n] for n, _ in OUTPUTS],
                                 ["x", "t", *arg_names], ["x_next"] + [f"y_{n}" for n, _ in OUTPUTS])

@@ -30,7 +30,7 @@ RK4_REAL_LIMIT = 2.785293563
 DIVERGENCE_LIMIT = 1e8
 
 
-def rk4_substeps(stage, x, t0, h, substeps: int, inputs=None):
+def rk4_substeps(stage, x, t0, h, substeps: int, inputs=None, first_stage=None):
     """``substeps`` classic RK4 steps of size ``h`` from ``(x, t0)``; symbolic (MX/SX) or numeric.
 
     Parameters
@@ -49,6 +49,10 @@ def rk4_substeps(stage, x, t0, h, substeps: int, inputs=None):
         ``inputs(i, ti) -> (args at ti, args at ti + h/2, args at ti + h)``: extra arguments of
         ``stage`` for the four stages of sub-step ``i`` (the mid-point ones shared by ``k2`` and
         ``k3``); default none.
+    first_stage : callable, optional
+        ``first_stage(x, t0) -> (xdot, *extra)`` used instead of ``stage`` for the very first
+        stage (``k1`` of sub-step 0): a stage that also returns the step's outputs at ``(x, t0)``,
+        so that what they share with the stage is computed once (the continuous loop's step).
 
     Returns
     -------
@@ -60,7 +64,7 @@ def rk4_substeps(stage, x, t0, h, substeps: int, inputs=None):
     for i in range(substeps):
         ti = t0 + i * h
         a0, am, a1 = inputs(i, ti) if inputs is not None else ((), (), ())
-        k1, *extra = stage(x, ti, *a0)
+        k1, *extra = first_stage(x, ti) if i == 0 and first_stage is not None else stage(x, ti, *a0)
         if i == 0:
             first = tuple(extra)
         k2 = stage(x + h / 2 * k1, ti + h / 2, *am)[0]

@@ -2,6 +2,8 @@
 
 import math
 
+import casadi as ca
+
 import numpy as np
 import pytest
 
@@ -127,3 +129,18 @@ def test_fast_flags_agree_to_round_off(loop):
         m = compute_metrics(loop.run("compiled", scales=scales[i]))
         bad = {k: (res.metrics[k][i], m[k]) for k in METRIC_KEYS if not _same(res.metrics[k][i], m[k], k, False)}
         assert not bad, f"run {i}: {bad}"
+
+
+@pytest.mark.parametrize("n,base", [(1, 10), (10, 10), (123, 10), (1000, 10), (37, 4)])
+def test_nested_fold_is_the_fold_bit_for_bit(n, base):
+    """Folds of folds apply the same step in the same order: equal to ``fold(n)`` to the last bit."""
+    from casmm.loop.batch import nested_fold
+
+    a = ca.SX.sym("a", 3)
+    # a chaotic-ish map, so any change of order or rounding would show after a few steps
+    F = ca.Function("f", [a], [ca.vertcat(ca.sin(3.1 * a[1]) + 0.9 * a[0], a[0] * a[2] - 0.3, a[1] / (1 + a[0] ** 2))])
+    x0 = np.array([0.3, -0.2, 0.7])
+    ref = np.asarray(F.fold(n)(x0)).ravel()
+    got = np.asarray(nested_fold(F, n, base)(x0)).ravel()
+    assert np.array_equal(got, ref)
+    assert nested_fold(F, n, base).sz_w() <= F.fold(n).sz_w()
