@@ -139,9 +139,9 @@ class SimResult(DataFields):
         """Combined joint velocities ``[thL', thR', th1', th2']`` (alias of ``nu``)."""
         return self.data["nu"]
 
-    def metrics(self) -> dict:
-        """:func:`casmm.loop.metrics.compute_metrics` of this run."""
-        return compute_metrics(self)
+    def metrics(self, self_motion: bool = True) -> dict:
+        """:func:`casmm.loop.metrics.compute_metrics` of this run (``self_motion``: its keyword)."""
+        return compute_metrics(self, self_motion=self_motion)
 
 
 class ClosedLoop:

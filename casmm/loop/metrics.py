@@ -126,11 +126,13 @@ def self_motion_metrics(q, nu) -> dict:
     return {"heading_range": float(np.ptp(q[:, 2])), "max_null_speed": float(null_speed(q, nu).max())}
 
 
-def compute_metrics(res) -> dict:
+def compute_metrics(res, self_motion: bool = True) -> dict:
     """All metrics of a :class:`~casmm.loop.continuous.SimResult` (or any record with the same fields) as a flat dict of floats.
 
     A record with ``q`` and ``nu`` (the continuous and sampled loops' results, the engine's) also
-    gets :data:`SELF_MOTION_KEYS` (:func:`self_motion_metrics`).
+    gets :data:`SELF_MOTION_KEYS` (:func:`self_motion_metrics`) unless ``self_motion=False``: they
+    need ``J_jt`` at every sample (~90 ms of a 12 s run, more than the run itself), which a search
+    that reads tracking metrics only does not.
     """
     X, Xd = res.X_T, res.X_d
     err = Xd - X
@@ -162,6 +164,8 @@ def compute_metrics(res) -> dict:
     for i, name in enumerate(("tauL", "tauR", "tau1", "tau2")):
         out[f"peak_{name}"] = float(np.abs(tau[:, i]).max())
     out["peak_tau"] = float(np.abs(tau).max())
+    if not self_motion:
+        return out
     try:
         q, nu = res.q, res.nu
     except (AttributeError, KeyError):  # a record without the configuration (engine views raise KeyError)

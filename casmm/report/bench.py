@@ -301,13 +301,14 @@ def speed_lever_lines(r: dict) -> list[str]:
         lines.append(f"| `casmm tune` warm, tracking, 3 iterations, no baseline | 14 s (issue 14, another run) | "
                      f"{r['tune_warm_s']:.1f} s | target ≤ 6 s |")
     lines += ["", f"Batched runs ({r['n_batch']} runs of 12 s, disturbance scales 0 .. 8):", "",
-              "| how | simulations per second | vs serial |", "|---|---|---|"]
+              "| how | simulations per second | vs serial | target |", "|---|---|---|---|"]
     ser = r["serial_sims_s"]
-    for name, key in (("serial `ClosedLoop.run` + `compute_metrics`", "serial_sims_s"),
-                      ("full-trajectory horizon mapped, `map('thread', 2)` (8 runs)", "map_thread2_sims_s"),
-                      ("`BatchSimulator` (default flags), metrics inside, 1 thread", "batch_threads1_sims_s"),
-                      ("`BatchSimulator` (default flags), metrics inside, 2 threads", "batch_threads2_sims_s")):
-        lines.append(f"| {name} | {r[key]:.1f} | ×{r[key] / ser:.2f} |")
+    for name, key, target in (("serial `ClosedLoop.run` + `compute_metrics`", "serial_sims_s", ""),
+                              ("full-trajectory horizon mapped, `map('thread', 2)` (8 runs)", "map_thread2_sims_s", ""),
+                              ("`BatchSimulator` (default flags), metrics inside, 1 thread", "batch_threads1_sims_s", ""),
+                              ("`BatchSimulator` (default flags), metrics inside, 2 threads", "batch_threads2_sims_s",
+                               "≥ 100 on 2 cores")):
+        lines.append(f"| {name} | {r[key]:.1f} | ×{r[key] / ser:.2f} | {target} |")
     if "batch_threads2_cpu_per_run_s" in r:
         cpu = r["batch_threads2_cpu_per_run_s"]
         lines += ["", f"`BatchSimulator` costs {cpu * 1e3:.1f} ms of CPU per run (process CPU time, all threads), "

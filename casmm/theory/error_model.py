@@ -147,12 +147,7 @@ class ErrorModel:
         self.lin = ca.Function("lyap_lin", [t, q, g, p, scales],
                                [ca.substitute(ca.jacobian(Ntil, z), z, z0), A, f0, ca.substitute(M, z, z0)],
                                ["t", "q", "g", "p", "scales"], ["L", "A", "f0", "M"], {"cse": True})
-        # measured state -> z through the controller's own definition
-        nu_s, e0_s = ca.SX.sym("nu", 4), ca.SX.sym("e0", 3)
-        err = robust_error_signals(red.u(q, p), red.udot(q, nu_s, p), e0_s, ref, a1, a2)
-        self.z_of_state = ca.Function("lyap_z", [t, q, nu_s, e0_s, g, p],
-                                      [ca.vertcat(e0_s, err["e1"], err["r"])],
-                                      ["t", "q", "nu", "e0", "g", "p"], ["z"], {"cse": True})
+        self.z_of_state = z_of_state_function(sc.trajectory, sc.surface)
         zz = ca.dot(z, z)
         v = ca.SX.sym("v", 3)
         self._objectives = {"rho": ca.dot(Ntil, Ntil) / zz, "rho_nl": ca.dot(fnl, fnl) / zz,
@@ -224,6 +219,24 @@ class ErrorModel:
 
 
 @functools.lru_cache(maxsize=8)
+def z_of_state_function(trajectory, surface) -> ca.Function:
+    """``lyap_z(t, q, nu, e0, g, p) -> z``: the error state from a measured state (cached).
+
+    Through :func:`casmm.control.robust.robust_error_signals` (the controller's own definition).
+    Built on its own, not inside :class:`ErrorModel` (whose Hessians take ~0.6 s), so that
+    :func:`initial_z` — asked for by every tuning run — costs a Function call.
+    """
+    red = reduced_functions(surface)
+    t, q, p = ca.SX.sym("t"), ca.SX.sym("q", 5), ca.SX.sym("p", len(PARAM_NAMES))
+    g, nu_s, e0_s = ca.SX.sym("g", N_G), ca.SX.sym("nu", 4), ca.SX.sym("e0", 3)
+    ref = dict(zip(DESIRED_OUTPUTS, trajectory_function(trajectory, surface)(t)))
+    gv = split_gains(g)
+    err = robust_error_signals(red.u(q, p), red.udot(q, nu_s, p), e0_s, ref, gv["alpha1"], gv["alpha2"])
+    return ca.Function("lyap_z", [t, q, nu_s, e0_s, g, p], [ca.vertcat(e0_s, err["e1"], err["r"])],
+                       ["t", "q", "nu", "e0", "g", "p"], ["z"], {"cse": True})
+
+
+@functools.lru_cache(maxsize=8)
 def _error_model(trajectory, surface) -> ErrorModel:
     return ErrorModel(Scenario(name="lyapunov", trajectory=trajectory, disturbance=Disturbance.none(),
                                surface=surface))
@@ -262,10 +275,12 @@ def gain_inputs(gains: Gains, params: RobotParams | None, scenario: Scenario):
 
 def initial_z(gains: Gains, scenario: Scenario, params: RobotParams | None = None) -> np.ndarray:
     """``z(t0)`` of the scenario's initial state (``e0(0) = 0``)."""
-    em = error_model(scenario)
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario: expected a casmm Scenario, got {type(scenario).__name__}")
     g, p, _ = gain_inputs(gains, params, scenario)
     init = scenario.initial
-    return np.asarray(em.z_of_state(0.0, init.q0, np.asarray(init.nu0), np.zeros(3), g, p)).ravel()
+    z_fn = z_of_state_function(scenario.trajectory, scenario.surface)
+    return np.asarray(z_fn(0.0, init.q0, np.asarray(init.nu0), np.zeros(3), g, p)).ravel()
 
 
 def u_error_gain(gains: Gains) -> float:

@@ -142,3 +142,12 @@ def test_null_speed_at_a_singular_jacobian_uses_the_whole_null_space():
     nu = rng.normal(size=(1, 4))
     expected = np.linalg.norm(nu[0] - np.linalg.pinv(J) @ J @ nu[0])
     assert null_speed(q, nu)[0] == pytest.approx(expected, abs=NULL_SPEED_TOL)
+
+
+def test_self_motion_false_leaves_out_only_the_self_motion_keys():
+    from casmm.loop import SELF_MOTION_KEYS
+
+    res = _result()
+    full, fast = compute_metrics(res), compute_metrics(res, self_motion=False)
+    assert set(full) - set(fast) == set(SELF_MOTION_KEYS)
+    assert all(fast[k] == full[k] or (np.isnan(fast[k]) and np.isnan(full[k])) for k in fast if k != "wall_s")

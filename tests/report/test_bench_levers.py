@@ -17,7 +17,7 @@ def test_ratios_are_computed_from_the_numbers():
     text = "\n".join(speed_lever_lines(_numbers()))
     assert "| 2.50× (50.0 ms) | 1.20× (24.0 ms) |" in text            # end to end / code time, before and now
     assert "×6.0 faster" in text                                          # construction 0.6 s -> 0.1 s
-    assert "| 90.0 | ×7.50 |" in text                                     # BatchSimulator 2 threads vs serial
+    assert "| 90.0 | ×7.50 | ≥ 100 on 2 cores |" in text                 # BatchSimulator 2 threads vs serial, target
     assert "×50.0 | ≥ 50× |" in text and "×25.0 | ≥ 10× |" in text and "×2.00 | ≥ 2.5× |" in text
     assert "5.5 s | target ≤ 6 s" in text
     assert "20.0 ms of CPU per run" in text and "at most 100 sims/s" in text

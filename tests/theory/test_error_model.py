@@ -42,3 +42,22 @@ def test_gain_inputs_follow_the_layout_and_the_scenario_scales():
     assert np.array_equal(gv, gain_vector(g)) and gv.tolist() == list(range(1, 11))
     assert gv.size == sum(n for _, n in GAIN_LAYOUT["robust"])
     assert scales.tolist() == [sc.disturbance.ext_scale, sc.disturbance.unc_scale]
+
+
+def test_initial_z_is_the_controllers_error_at_t0():
+    """initial_z (the cheap Function, no ErrorModel build) gives e0 = 0, e1 = u_d(0) - u(q0) and r of (17)."""
+    from casmm.scenario import trajectory_function
+    from casmm.theory.error_model import initial_z
+
+    sc = Scenario.paper(1)
+    g = Gains(k=(300, 300, 300), alpha1=(1.0, 2.0, 3.0), alpha2=(3.0, 4.0, 5.0), K_lambda=(1.1,))
+    red, p = reduced_functions(sc.surface), gain_inputs(g, None, sc)[1]
+    ref = dict(zip(("X_d", "Xdot_d", "Xddot_d", "u_d", "udot_d"), trajectory_function(sc.trajectory, sc.surface)(0.0)))
+    q0, nu0 = sc.initial.q0, np.asarray(sc.initial.nu0)
+    e0dot = np.asarray(ref["u_d"]).ravel() - np.asarray(red.u(q0, p)).ravel()
+    e0ddot = np.asarray(ref["udot_d"]).ravel() - np.asarray(red.udot(q0, nu0, p)).ravel()
+    a1, a2 = np.asarray(g.alpha1), np.asarray(g.alpha2)
+    z = initial_z(g, sc)
+    assert np.array_equal(z[0:3], np.zeros(3))
+    np.testing.assert_allclose(z[3:6], e0dot, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(z[6:9], e0ddot + a1 * e0dot + a2 * e0dot, rtol=1e-14, atol=1e-15)

@@ -252,7 +252,7 @@ class RobotProblem:
             if bad:
                 out["refused"] = why
                 break
-            m = res.metrics()
+            m = res.metrics(self_motion=False)   # the search reads tracking metrics only
             out["per_scenario"][sc.name] = {**{k: m[k] for k in ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tec",
                                                                   "peak_tau")},
                                             "tv": m["tv_tauL"] + m["tv_tauR"] + m["tv_tau1"] + m["tv_tau2"],
