@@ -3,6 +3,8 @@
 ``intervals``   arb-ball evaluation of SX Functions, mean-value form, branch-and-bound
 ``affine``      affine arithmetic (first-order forms with a rigorous remainder) on the same graphs
 ``exact``       exact rational LDL^T (positive definiteness), rigorous eigenvalue bounds of ball matrices
+``inverse``     verified inverse and Cauchy-Binet determinant of JJ', given as hints to the graphs' own
+                inverse nodes (the ``(JJ')^-1`` inside J^+)
 ``constants``   proved upper bounds of rho(s), N_d, lambda2 and a proved lower bound of lambda1 on the region
                 (M_ST's eigenvalues also by the inverse-free pencil of M_j and J_jt: ``pencil_bounds``)
 ``certificate`` the rigorous analytic / sdp checks, the certificate file and its independent checker
@@ -40,6 +42,7 @@ from casmm.theory.rigorous.intervals import (
     branch_and_bound,
     mean_value,
 )
+from casmm.theory.rigorous.inverse import verified_inverse
 
 __all__ = [
     "FORMS",
@@ -59,5 +62,6 @@ __all__ = [
     "prove_certificate_for_gains",
     "prove_constants",
     "read_certificate",
+    "verified_inverse",
     "write_certificate",
 ]

@@ -28,6 +28,10 @@ proved by exact rational LDL^T (:func:`~casmm.theory.rigorous.exact.eig_bounds`)
 would need the off-diagonal entries small, which they are not. N_d: the Euclidean norm of the
 entrywise enclosure. Every box enclosure is the intersection of the natural ball evaluation, the
 mean-value form with the exact Jacobian Function of the same SX and affine arithmetic (:data:`FORMS`).
+The graphs through ``J^+`` (M_ST, N_d, L, H: :data:`HINTED`) are evaluated with the box's
+verified-inverse hints on their own ``(JJ')^-1`` and ``det(JJ')`` nodes
+(:mod:`casmm.theory.rigorous.inverse`): without them the determinant ball contains 0 on every
+box wider than ~1e-2 rad.
 """
 
 from __future__ import annotations
@@ -59,6 +63,12 @@ from casmm.theory.rigorous.intervals import (
     ball_bounds,
     branch_and_bound,
     mean_value,
+    meet,
+)
+from casmm.theory.rigorous.inverse import (
+    HintedAffineFunction,
+    InverseHints,
+    hinted_function,
 )
 
 __all__ = [
@@ -110,28 +120,85 @@ class RegionFunctions:
         exprs["pencil_lo"], exprs["pencil_hi"] = _pencil_expr(scenario, x, s["p"], s["scales"])
         ins = [x, s["g"], s["p"], s["scales"]]
         self.fn, self.jac, self.ival, self.ijac, self.aff = {}, {}, {}, {}, {}
+        self._ins, self._expr = ins, {}
         for name, e in exprs.items():
             e = sub(e)
+            self._expr[name] = e
             self.fn[name] = ca.Function(f"proved_{name}", ins, [e], ["x", "g", "p", "scales"], [name], {"cse": True})
             self.jac[name] = ca.Function(f"proved_{name}_jac", ins, [ca.densify(ca.jacobian(e, x))],
                                          ["x", "g", "p", "scales"], ["jac"], {"cse": True})
+        # the inverse inside J^+ = J'(JJ')^-1, from the model's own Functions at the plant's p_true(t): W names the
+        # graph's nodes (inverse.inverse_nodes), A = JJ' and Cauchy-Binet's det(JJ') = sum_i det(J_i)^2 enclose them
+        mf = model_functions()
+        pt, _ = true_plant(s["t"], s["p"], s["scales"])
+        A, J = mf.JJt(q, pt), mf.J_jt(q, pt)
+        self._W = sub(ca.vec(ca.inv_minor(A)))
+        cb = sub(sum(ca.det(J[:, [c for c in range(4) if c != i]]) ** 2 for i in range(4)))
+        self.aux = {"JJt": ca.Function("proved_JJt", ins, [sub(ca.vec(A))], ["x", "g", "p", "scales"], ["JJt"],
+                                       {"cse": True}),
+                    "det_JJt": ca.Function("proved_det_JJt", ins, [cb], ["x", "g", "p", "scales"], ["det"],
+                                           {"cse": True}),
+                    # d det / d theta (the heading): zero in exact arithmetic, its enclosure is the mean-value remainder
+                    "det_JJt_dtheta": ca.Function("proved_det_JJt_dtheta", ins, [ca.jacobian(cb, x[1])],
+                                                  ["x", "g", "p", "scales"], ["ddet"], {"cse": True})}
+        self.nodes, self._hints = {}, None
         self.scenario = scenario
 
+    def inverse_nodes(self, name: str) -> tuple:
+        """``(f, jac, nodes_f, nodes_jac)``: the Function of output ``name`` and its Jacobian, each with
+        ``vec(W)`` as a second output (no work-vector reuse), and their
+        :class:`~casmm.theory.rigorous.inverse.InverseNodes` (None where the graph has no W node)."""
+        if name not in self.nodes:
+            e = self._expr[name]
+            x = self._ins[0]
+            names = ["x", "g", "p", "scales"]
+            f, nf = hinted_function(f"proved_{name}_hinted", self._ins, e, self._W, names)
+            j, nj = hinted_function(f"proved_{name}_jac_hinted", self._ins, ca.densify(ca.jacobian(e, x)), self._W,
+                                    names)
+            self.nodes[name] = (f, j, nf if nf is not None and nf.merged else None,
+                                nj if nj is not None and nj.merged else None)
+        return self.nodes[name]
+
+    def hinted(self, name: str) -> bool:
+        """Whether output ``name`` is evaluated with the verified-inverse hints (:data:`HINTED`)."""
+        return name in HINTED and self.inverse_nodes(name)[2] is not None
+
+    def box_hints(self, xb, fixed, max_boxes: int = 1, scale=None) -> dict:
+        """The hints of the box ``xb`` (:class:`~casmm.theory.rigorous.inverse.InverseHints`; ``max_boxes``
+        sub-boxes where the box's own verified inverse fails)."""
+        if self._hints is None:
+            self._hints = InverseHints(self.aux["JJt"], self.aux["det_JJt"], self.aux["det_JJt_dtheta"], dim=1)
+        return self._hints(xb, fixed, max_boxes, scale)
+
     def interval(self, name: str) -> tuple[IntervalFunction, IntervalFunction]:
+        """Ball evaluators of output ``name`` and of its Jacobian (output 0; with hint nodes where
+        :meth:`hinted`: the determinant and W nodes accept the box's :meth:`box_hints`)."""
         if name not in self.ival:
-            self.ival[name] = IntervalFunction(self.fn[name])
-            self.ijac[name] = IntervalFunction(self.jac[name])
+            if self.hinted(name):
+                f, j, nf, nj = self.inverse_nodes(name)
+                self.ival[name] = IntervalFunction(f, nf.hint_nodes())
+                self.ijac[name] = IntervalFunction(j, nj.hint_nodes() if nj is not None else None)
+            else:
+                self.ival[name] = IntervalFunction(self.fn[name])
+                self.ijac[name] = IntervalFunction(self.jac[name])
         return self.ival[name], self.ijac[name]
 
     def affine(self, name: str):
-        """The :class:`~casmm.theory.rigorous.affine.AffineFunction` of output ``name``."""
+        """The :class:`~casmm.theory.rigorous.affine.AffineFunction` of output ``name`` (output 0; a
+        :class:`~casmm.theory.rigorous.inverse.HintedAffineFunction` where :meth:`hinted`)."""
         if name not in self.aff:
-            self.aff[name] = AffineFunction(self.fn[name])
+            if self.hinted(name):
+                f, _, nf, _ = self.inverse_nodes(name)
+                self.aff[name] = HintedAffineFunction(f, nf.hint_nodes())
+            else:
+                self.aff[name] = AffineFunction(self.fn[name])
         return self.aff[name]
 
     def digest(self) -> str:
-        """sha256 of the serialized Functions: the hash of the expressions a certificate is proved on."""
-        return digest(*[self.fn[k].serialize() for k in sorted(self.fn)])
+        """sha256 of the serialized Functions: the hash of the expressions a certificate is proved on
+        (the constants' graphs and the hints' JJ' and Cauchy-Binet determinant)."""
+        fns = dict(self.fn, **{f"aux:{k}": v for k, v in self.aux.items()})
+        return digest(*[fns[k].serialize() for k in sorted(fns)])
 
 
 def _pencil_expr(scenario: Scenario, x, p, scales):
@@ -243,28 +310,30 @@ FORMS = ("natural", "mean_value", "affine", "pencil")
 ENTRY_FORMS = ("natural", "mean_value", "affine")
 
 
-def _meet(a: arb, b: arb) -> arb:
-    if not a.is_finite():
-        return b
-    if not b.is_finite():
-        return a
-    try:
-        return a.intersection(b)
-    except ValueError:            # two sound enclosures cannot be disjoint; keep the narrower if rounding says so
-        return a if a.rad() <= b.rad() else b
+_meet = meet
 
 
-def _entries(rf: RegionFunctions, name: str, xb, fixed, forms=FORMS):
-    """Ball entries of output ``name`` on the box ``xb``: the intersection of the enclosures ``forms``."""
+def _hints(rf: RegionFunctions, name: str, xb, fixed, hints):
+    """The box's verified-inverse hints for output ``name`` (None if it has no W node); ``hints`` reuses them."""
+    if not rf.hinted(name):
+        return None
+    return rf.box_hints(xb, fixed) if hints is None else hints
+
+
+def _entries(rf: RegionFunctions, name: str, xb, fixed, forms=FORMS, hints=None):
+    """Ball entries of output ``name`` on the box ``xb``: the intersection of the enclosures ``forms``
+    (each with the box's verified-inverse hints where the graph has the inverse's nodes)."""
     f, j = rf.interval(name)
+    h = _hints(rf, name, xb, fixed, hints)
+    kw = {} if h is None else {"hints": h}
     out = None
     if "mean_value" in forms:
         c = [float(v.mid()) for v in xb]
-        out = mean_value(f, j, xb, c, fixed)           # already met with the natural enclosure
+        out = mean_value(f, j, xb, c, fixed, **kw)     # already met with the natural enclosure
     elif "natural" in forms:
-        out = f(*([xb] + list(fixed)))[0]
+        out = f(*([xb] + list(fixed)), **kw)[0]
     if "affine" in forms:
-        aff = rf.affine(name)(*([xb] + list(fixed)))[0]
+        aff = rf.affine(name)(*([xb] + list(fixed)), **kw)[0]
         out = aff if out is None else [_meet(a, b) for a, b in zip(out, aff)]
     if out is None:
         raise ConfigError(f"forms: expected a subset of {FORMS}, got {forms}")
@@ -436,6 +505,8 @@ def _point_value(name: str, v: np.ndarray) -> float:
 
 
 _SOURCE = {"m_hi": "M", "m_lo": "M", "Nd": "Nd", "rho_lin": "L", "rho_quad": "H"}
+#: Outputs evaluated with the verified-inverse hints (their graphs go through J^+ = J'(JJ')^-1).
+HINTED = ("M", "Nd", "L", "H")
 
 
 @dataclass(frozen=True)
@@ -493,7 +564,8 @@ class ProvedConstants:
 def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegion, names=PROVED_NAMES,
                     t_range=None, budget: int = 200, rel_tol: float = 1e-3, forms=FORMS,
                     t_scale: float = 5.0, params: RobotParams | None = None,
-                    theta2_tube: float | None = None, hull_split: bool = False) -> ProvedConstants:
+                    theta2_tube: float | None = None, hull_split: bool = False,
+                    hint_boxes: int = 1) -> ProvedConstants:
     """Branch-and-bound proofs of the constants ``names`` on the region (module docstring).
 
     Parameters
@@ -520,6 +592,10 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
     hull_split : bool
         Split boxes by their effective widths (:meth:`_BoxMap.split`: a long time box widens the
         angles by the reference's motion) instead of the scaled box widths alone.
+    hint_boxes : int
+        Sub-boxes the verified-inverse hints of a box may use where the box's own verified inverse
+        fails (:class:`~casmm.theory.rigorous.inverse.InverseHints`; 1: the box alone). The hints
+        enter every graph through J^+ (M_ST, N_d, L, H) with every entry form.
 
     Returns
     -------
@@ -539,6 +615,8 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
     rf = region_functions(scenario)
     g, p, scales = gain_inputs(gains, params, scenario)
     fixed = (g.tolist(), p.tolist(), scales.tolist())
+    if not (isinstance(hint_boxes, int) and hint_boxes >= 1):
+        raise ConfigError(f"hint_boxes: expected an integer >= 1, got {hint_boxes!r}")
     if theta2_tube is not None and not theta2_tube >= 0:
         raise ConfigError(f"theta2_tube: expected a non-negative half-width (rad), got {theta2_tube}")
     bm = _BoxMap(region, theta2_tube)
@@ -551,10 +629,12 @@ def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegio
 
         def upper(b, src=src, name=name):
             xb = bm.balls(b)
-            u = _quantity(name, _entries(rf, src, xb, fixed, entry_forms)) if entry_forms else math.inf
+            h = rf.box_hints(xb, fixed, hint_boxes, scale) if entry_forms and rf.hinted(src) else None
+            u = _quantity(name, _entries(rf, src, xb, fixed, entry_forms, h)) if entry_forms else math.inf
             if name == "m_lo" and "affine" in forms:
                 # the rotated Schur-complement bound of lambda_min (tighter than Weyl for ill-conditioned M_ST)
-                u = min(u, -lambda_min_lower_affine(rf.affine("M").forms(*([xb] + list(fixed)))[0]))
+                kw = {} if h is None else {"hints": h}
+                u = min(u, -lambda_min_lower_affine(rf.affine("M").forms(*([xb] + list(fixed)), **kw)[0]))
             if name in ("m_hi", "m_lo") and "pencil" in forms:
                 lo, hi = pencil_bounds(rf, xb, fixed, which=("hi",) if name == "m_hi" else ("lo",))
                 u = min(u, hi if name == "m_hi" else -lo)

@@ -13,6 +13,12 @@ Comparisons and ``if_else_zero`` are three-valued: a comparison whose balls over
 the ball ``[0, 1]`` and ``if_else_zero(c, x)`` with an undecided ``c`` returns the union of
 ``0`` and ``x``: sound, and loose only on boxes that straddle a switch.
 
+*Hints* (``hint_nodes``): a node of the graph (a work-vector index of a Function built without
+work-vector reuse) may be given an extra enclosure per call, ``hints[key]`` (times ``sign``); the
+evaluator intersects the node's ball with it right after computing it (:func:`meet`). Both contain
+the node's exact value, so the result stays sound and is never wider than without the hint
+(:mod:`casmm.theory.rigorous.inverse` uses it for the determinant and the inverse of ``JJ'``).
+
 :func:`mean_value` is the mean-value form ``f(c) + J(X)(X - c)`` with the exact Jacobian
 Function (:func:`casadi.jacobian` of the same SX), intersected with the natural enclosure;
 :func:`branch_and_bound` maximises a rigorous upper-bound function over a box (bisect the
@@ -42,6 +48,7 @@ __all__ = [
     "ball_bounds",
     "branch_and_bound",
     "mean_value",
+    "meet",
 ]
 
 _OP_NAMES = {getattr(ca, k): k for k in dir(ca) if k.startswith("OP_")}
@@ -56,6 +63,20 @@ _SUPPORTED = {getattr(ca, n) for n in SUPPORTED_OPS}
 
 _ZERO, _ONE = arb(0), arb(1)
 _UNIT = arb(0.5, 0.5)          # the ball [0, 1]: an undecided truth value
+#: Pseudo operation code of a hint instruction (``(HINT_OP, (w,), (w,), (key, sign))``): no CasADi op is negative.
+HINT_OP = -1
+
+
+def meet(a: arb, b: arb) -> arb:
+    """The intersection of two enclosures of one value (either alone if the other is not finite)."""
+    if not a.is_finite():
+        return b
+    if not b.is_finite():
+        return a
+    try:
+        return a.intersection(b)
+    except ValueError:            # two sound enclosures cannot be disjoint; keep the narrower if rounding says so
+        return a if a.rad() <= b.rad() else b
 
 
 def ball(lo, hi=None) -> arb:
@@ -141,20 +162,26 @@ class IntervalFunction:
     ----------
     fn : casadi.Function
         An SX Function (``fn.is_a("SXFunction")``); MX Functions are expanded first.
+    hint_nodes : dict, optional
+        ``{work index: (key, sign)}``: nodes that accept a hint ``sign * hints[key]`` per call (module
+        docstring). The Function must be built with ``live_variables=False`` (one node per work index).
 
     Raises
     ------
     ConfigError
-        If the algorithm contains an operation code outside :data:`SUPPORTED_OPS`.
+        If the algorithm contains an operation code outside :data:`SUPPORTED_OPS`, or a hint node
+        is not the output of exactly one instruction.
     """
 
-    def __init__(self, fn: ca.Function):
+    def __init__(self, fn: ca.Function, hint_nodes: dict | None = None):
         if not isinstance(fn, ca.Function):
             raise ConfigError(f"IntervalFunction: expected a casadi.Function, got {type(fn).__name__}")
         if not fn.is_a("SXFunction"):
             fn = fn.expand()
         self.fn = fn
         self.n_w = fn.sz_w()
+        self.hint_nodes = dict(hint_nodes or {})
+        written: dict = {}
         prog = []
         for k in range(fn.n_instructions()):
             op = fn.instruction_id(k)
@@ -164,6 +191,13 @@ class IntervalFunction:
             ins, outs = fn.instruction_input(k), fn.instruction_output(k)
             c = fn.instruction_constant(k) if op in (ca.OP_CONST,) else None
             prog.append((op, tuple(outs), tuple(ins), c))
+            if op != ca.OP_OUTPUT and outs[0] in self.hint_nodes:
+                written[outs[0]] = written.get(outs[0], 0) + 1
+                prog.append((HINT_OP, (outs[0],), (outs[0],), self.hint_nodes[outs[0]]))
+        bad = [w for w in self.hint_nodes if written.get(w) != 1]
+        if bad:
+            raise ConfigError(f"IntervalFunction({fn.name()}): hint nodes {bad[:5]} are not written by exactly one "
+                              "instruction (build the Function with live_variables=False)")
         self.prog = prog
         self.in_sizes = [fn.nnz_in(i) for i in range(fn.n_in())]
         self.out_shapes = [fn.sparsity_out(i) for i in range(fn.n_out())]
@@ -190,12 +224,21 @@ class IntervalFunction:
             out.append(a)
         return out
 
-    def __call__(self, *args) -> list[list[arb]]:
+    def __call__(self, *args, hints: dict | None = None) -> list[list[arb]]:
         """Balls of every output's nonzeros (column-major, as CasADi stores them) for ball inputs ``args``.
 
-        Each input is an arb, a float, or a sequence of those (its nonzeros).
+        Each input is an arb, a float, or a sequence of those (its nonzeros). ``hints``: ``{key: arb}``
+        enclosures of the hint nodes' values on the same input box (a missing key is no hint).
         """
-        inp = self._inputs(args)
+        return self._run(self._inputs(args), hints or {})[1]
+
+    def node_values(self, *args, nodes=()) -> dict:
+        """Balls of the work-vector entries ``nodes`` after one evaluation without hints (meaningful for a
+        Function built with ``live_variables=False``; tests use it to check which node is which)."""
+        w, _ = self._run(self._inputs(args), {})
+        return {k: w[k] for k in nodes}
+
+    def _run(self, inp, hints):
         w = [_ZERO] * self.n_w
         outs = [[_ZERO] * sp.nnz() for sp in self.out_shapes]
         MUL, ADD, SUB, TWICE, NEG, DIV = ca.OP_MUL, ca.OP_ADD, ca.OP_SUB, ca.OP_TWICE, ca.OP_NEG, ca.OP_DIV
@@ -218,9 +261,13 @@ class IntervalFunction:
                 outs[o[0]][o[1]] = w[i[0]]
             elif op == ca.OP_CONST:
                 w[o[0]] = arb(float(c))
+            elif op == HINT_OP:
+                h = hints.get(c[0])
+                if h is not None:
+                    w[o[0]] = meet(w[o[0]], h if c[1] > 0 else -h)
             else:
                 w[o[0]] = self._other(op, [w[j] for j in i])
-        return outs
+        return w, outs
 
     def _other(self, op, a):
         x = a[0]
@@ -292,16 +339,18 @@ class IntervalFunction:
         return [np.asarray(v, float).ravel(order="F") for v in self.fn.call(list(args))]
 
 
-def mean_value(f: IntervalFunction, jac: IntervalFunction, x_box: list[arb], centre, fixed=()) -> list[arb]:
+def mean_value(f: IntervalFunction, jac: IntervalFunction, x_box: list[arb], centre, fixed=(),
+               hints: dict | None = None) -> list[arb]:
     """Mean-value enclosure of output 0 of ``f(x, *fixed)`` on ``x_box``, intersected with the natural one.
 
     ``f(X) subset f(c) + J(X) (X - c)`` with ``J = jac(x, *fixed)`` the exact Jacobian Function
     (:func:`casadi.jacobian` of the same SX, dense, output 0 of shape ``(n_out, n_x)``),
     ``c = centre`` (a float point of the box). Both enclosures are rigorous, so is their intersection.
+    ``hints`` (enclosures on ``x_box``) go to the box evaluations of ``f`` and ``jac``, not to the centre's.
     """
     fc = f(*([list(map(float, centre))] + list(fixed)))[0]
-    nat = f(*([x_box] + list(fixed)))[0]
-    J = jac(*([x_box] + list(fixed)))[0]
+    nat = f(*([x_box] + list(fixed)), hints=hints)[0]
+    J = jac(*([x_box] + list(fixed)), hints=hints)[0]
     n_out, n_x = len(fc), len(x_box)
     if len(J) != n_out * n_x:
         raise ConfigError("mean_value: expected a dense Jacobian (use casadi.densify on it)")
