@@ -51,7 +51,8 @@ def _summary(out: dict) -> str:
              f"{out['rho']['where'].get('t', float('nan')):.3f} s",
              "certificates:"]
     for name, c in out["certificates"].items():
-        lines.append(f"  {name:13s} valid={c['valid']!s:5s} domain_ok={c['domain_ok']!s:5s} eps1={c['eps1']} "
+        lines.append(f"  {name:13s} valid={c['valid']!s:5s} rigorous={c.get('rigorous', False)!s:5s} "
+                     f"domain_ok={c['domain_ok']!s:5s} eps1={c['eps1']} "
                      f"eps2={c['eps2']} eps3={c['eps3']}  ({c['reason']})")
     if out["simulation"] != "ok":
         lines.append(f"simulation: {out['simulation']} (no check against simulation)")
@@ -135,6 +136,11 @@ def _run(args) -> int:
         out["proved_certificate"] = write_proved_certificate(args, gains, scenario, progress)
     valid = [name for name, c in out["certificates"].items() if c.get("valid")]
     out["valid_certificates"] = valid
+    # what a researcher may cite: valid *and* on proved constants (the --certificate-out proof counts)
+    out["proved_certificates"] = [name for name, c in out["certificates"].items() if c.get("valid") and c.get("rigorous")]
+    pc = out.get("proved_certificate")
+    if pc and pc.get("rigorous") and pc.get("valid") and pc.get("name") not in out["proved_certificates"]:
+        out["proved_certificates"].append(pc["name"])
     if args.json:
         if not args.curves:
             out.pop("curves", None)

@@ -135,3 +135,20 @@ def test_every_command_has_json():
     for mod in COMMANDS:
         name = command_name(mod)
         assert "--json" in _subparser(name)._option_string_actions, name
+
+
+def test_verify_separates_valid_from_proved(monkeypatch, capsys):
+    """A certificate valid on sampled constants is listed as valid, not as proved; one on proved constants is both."""
+    import casmm.theory
+    from casmm.theory.certificates.base import Certificate
+
+    def fake(gains, scenario, **kw):
+        sampled = Certificate("analytic", True, 0.1, 0.0, 0.2, True, method="optimized").to_dict()
+        proved = Certificate("sdp", True, 0.1, 0.0, 0.2, True, method="rigorous").to_dict()
+        return {"certificates": {"analytic": sampled, "sdp": proved}, "curves": []}
+
+    monkeypatch.setattr(casmm.theory, "verify", fake)
+    assert main(["verify", "--certificates", "analytic,sdp", "--json", "--quiet"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["valid_certificates"] == ["analytic", "sdp"] and data["proved_certificates"] == ["sdp"]
+    assert data["certificates"]["analytic"]["rigorous"] is False

@@ -63,7 +63,10 @@ class Certificate:
     info: dict = field(default_factory=dict)
 
     def to_dict(self, full: bool = False) -> dict:
-        d = {"valid": bool(self.valid), "eps1": self.eps1, "eps2": self.eps2, "eps3": self.eps3,
+        # "valid" = its conditions hold with the constants it was given; "rigorous" = those constants
+        # are proved (casmm.theory.rigorous). Sampled or IPOPT constants are lower estimates of
+        # suprema, so a valid, non-rigorous certificate is "valid if the estimates are right".
+        d = {"valid": bool(self.valid), "rigorous": self.method == "rigorous", "eps1": self.eps1, "eps2": self.eps2, "eps3": self.eps3,
              "domain_ok": bool(self.domain_ok), "decay_rate": self.decay, "invariant_radius": self.radius,
              "ball_radius": self.s, "reason": self.reason, "method": self.method,
              "covers_contact": self.covers_contact}
