@@ -112,8 +112,16 @@ import casadi as ca
 from casmm.errors import CompileError
 from casmm.store import cache_dir
 
-__all__ = ["compile_function", "compile_keyed", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
+
+#: The fastest compiler flags that keep every floating-point operation's rounding: -O3 with the
+#: host's vector instructions (-march=native; such libraries are keyed on the CPU below), no fused
+#: multiply-adds (-ffp-contract=off) and no fast-math, so results are bit-identical to -O1
+#: (tested on the paper's closed loop); -fno-semantic-interposition lets gcc inline and call the
+#: library's exported functions directly under -fPIC. The simulator's compiled runs and
+#: BatchSimulator use them (docs/simulation.md, "Batched runs and speed").
+EXACT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition")
 
 #: Compilers tried, in order, when neither ``compiler=`` nor ``$CC`` is given.
 DEFAULT_COMPILERS = ("cc", "gcc", "clang")

@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from casmm import modes
-from casmm.compiled import compile_keyed
+from casmm.compiled import EXACT_FLAGS, compile_keyed
 from casmm.errors import ConfigError
 from casmm.loop.continuous import ClosedLoop
 from casmm.loop.inputs import pack_inputs
@@ -63,13 +63,11 @@ METRIC_KEYS: tuple[str, ...] = (
 _PACKAGE = Path(__file__).resolve().parents[1]
 
 #: Compiler flags of the per-run library (docs/simulation.md "Batched runs and speed"; CPU time
-#: per 12 s run, robust controller, min of 10 interleaved calls: -O1 23.5 ms, these 20.5 ms).
-#: ``-fno-semantic-interposition`` lets gcc inline and call the library's exported functions
-#: directly under -fPIC (the largest single gain, ~8 %); ``-march=native`` uses the host's vector
-#: instructions (the cache keys such libraries on the CPU, casmm.compiled); ``-ffp-contract=off``
-#: forbids fused multiply-adds, so every operation rounds as in ClosedLoop.run's -O1 library and
-#: the metrics are those of the single runs up to summation order (tested).
-DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition")
+#: per 12 s run, robust controller, min of 10 interleaved calls: -O1 23.5 ms, these 20.5 ms):
+#: :data:`casmm.compiled.EXACT_FLAGS`, the flags of ClosedLoop.run's compiled library too, so
+#: every operation rounds as in the single runs and the metrics are theirs up to summation order
+#: (tested).
+DEFAULT_FLAGS: tuple[str, ...] = EXACT_FLAGS
 
 #: ~7 % faster than :data:`DEFAULT_FLAGS` (19.0 ms per run): fused multiply-adds allowed, so the
 #: metrics agree with single runs to round-off only (measured <= 5e-13 relative after 12,000

@@ -30,7 +30,7 @@ import numpy as np
 
 from casmm import modes
 from casmm._validate import as_number
-from casmm.compiled import compile_keyed, function_key
+from casmm.compiled import EXACT_FLAGS, compile_keyed, function_key
 from casmm.control import make_controller
 from casmm.control.base import Controller
 from casmm.control.function import REF_KEYS, affine_split, check_controller, check_scenario, law_output
@@ -331,7 +331,7 @@ class ClosedLoop:
     def _compiled_horizon(self):
         # keyed on the step's C source: a cache hit needs neither the mapaccum nor its C (0.5 s)
         return compile_keyed(f"casmm_horizon-1\0{self.step_key}\0{self.scenario.n_steps}", lambda: self.horizon,
-                             name="casmm_horizon")
+                             name="casmm_horizon", flags=EXACT_FLAGS)
 
     @functools.cached_property
     def horizon_broadcast(self) -> ca.Function:
@@ -350,8 +350,9 @@ class ClosedLoop:
 
     @functools.cached_property
     def _buffered(self) -> "_BufferedCall":
+        # -O3 -march=native without contraction: 21 -> 18 ms a run, bit-identical to -O1 (tested)
         F = compile_keyed(f"casmm_horizon_b-1\0{self.step_key}\0{self.scenario.n_steps}",
-                          lambda: self.horizon_broadcast, name="casmm_horizon_b")
+                          lambda: self.horizon_broadcast, name="casmm_horizon_b", flags=EXACT_FLAGS)
         return _BufferedCall(F, self.scenario.n_steps, self.scenario.dt)
 
     def horizon_function(self, backend: str = "vm") -> ca.Function:

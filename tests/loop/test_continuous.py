@@ -200,3 +200,22 @@ def test_run_arguments_are_checked_before_the_run():
         loop.inputs(params_plant="abc")
     with pytest.raises(ConfigError, match="scales"):
         loop.inputs(scales=[1.0])
+
+
+@pytest.mark.codegen
+def test_exact_flags_library_is_bit_identical_to_O1(loops, tmp_path):
+    """ClosedLoop's compiled runs use EXACT_FLAGS (-O3 -march=native, no contraction): the same
+    numbers as an -O1 build of the same horizon, to the last bit (every output, every step)."""
+    from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
+    from casmm.loop.continuous import _BufferedCall
+
+    if not compiler_available():
+        pytest.skip("no C compiler: the compiled backend cannot be checked here")
+    loop = loops[("robust", 1)]
+    assert loop._buffered.F is not None and "-O3" in EXACT_FLAGS and "-ffp-contract=off" in EXACT_FLAGS
+    o1 = _BufferedCall(compile_function(loop.horizon_broadcast, flags=("-O1",), cache_dir=tmp_path),
+                       loop.scenario.n_steps, loop.scenario.dt)
+    inp = loop.inputs(scales=(8.0, 8.0))
+    args = (inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    (xa, ya), (xb, yb) = loop._buffered(*args), o1(*args)
+    assert np.array_equal(xa, xb) and all(np.array_equal(a, b, equal_nan=True) for a, b in zip(ya, yb))
