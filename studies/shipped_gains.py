@@ -218,11 +218,13 @@ def report(tune, designs, sampled, engine, exp, wall_s) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results", help="results folder (default results)")
-    ap.add_argument("--max-iter", type=int, default=5,
-                    help="L-BFGS-B iterations (default 5: what binds, so the result does not depend on the "
+    # 12, not 5: after 5 iterations the search is still on its way (6.12 -> 5.80 or -> 6.08 depending on
+    # round-off: the C_j nu change of 2026-12-16 moved one to the other), after 12 it is at 5.78
+    ap.add_argument("--max-iter", type=int, default=12,
+                    help="L-BFGS-B iterations (default 12: what binds, so the result does not depend on the "
                          "machine's speed)")
-    ap.add_argument("--time-limit", type=float, default=240.0,
-                    help="synthesis wall-time cap (s, default 240; the Nelder-Mead baseline gets the gradient "
+    ap.add_argument("--time-limit", type=float, default=900.0,
+                    help="synthesis wall-time cap (s, default 900; the Nelder-Mead baseline gets the gradient "
                          "run's time)")
     ap.add_argument("--rows", default=str(cache_dir("shipped-gains") / "rows.jsonl"),
                     help="resume file (default in the per-user cache folder, $CASMM_CACHE_DIR/shipped-gains)")
