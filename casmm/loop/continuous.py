@@ -394,16 +394,17 @@ class ClosedLoop:
             # generated code called on preallocated buffers (no per-call conversion by CasADi)
             X, outs = self._buffered(*args)
             wall = time.perf_counter() - t0
-            # the VM path's layout (the transpose of a C array): NumPy's reductions sum in memory
-            # order, so a C-ordered copy would change the metrics in the last bit (gain_study.csv)
-            X = np.asfortranarray(X)
-            data = {name: val[:, 0] if size == 1 else np.asfortranarray(val) for (name, size), val in zip(OUTPUTS, outs)}
+            # kept as the buffer wrote them: (n_steps, rows), C order, no copy (a transposing copy
+            # to the VM's former layout cost 2-3 ms of a 20 ms run)
+            data = {name: val[:, 0] if size == 1 else val for (name, size), val in zip(OUTPUTS, outs)}
         else:
             t_row = np.arange(self.scenario.n_steps)[None, :] * self.scenario.dt
             res = self.horizon(args[0], t_row, *args[1:])
             wall = time.perf_counter() - t0
-            X = np.asarray(res[0]).T
-            data = {name: np.asarray(val).T.squeeze() if size == 1 else np.asarray(val).T
+            # the compiled path's layout (C order): NumPy's reductions sum in memory order, so equal
+            # numbers in another layout could give metrics that differ in the last bit
+            X = np.ascontiguousarray(np.asarray(res[0]).T)
+            data = {name: np.ascontiguousarray(np.asarray(val).T.squeeze() if size == 1 else np.asarray(val).T)
                     for (name, size), val in zip(OUTPUTS, res[1:])}
         # |X| <= limit everywhere (NaN compares false) is the common case of first_divergence, 5x cheaper
         k = None if np.abs(X).max() <= DIVERGENCE_LIMIT else first_divergence(X)

@@ -110,12 +110,13 @@ def test_compiled_backend_equals_vm(loops, runs):
     for name in ("tau", "lambda_h", "X_T", "q"):
         a, b = getattr(res, name), getattr(ref, name)
         assert np.abs(a - b).max() <= 1e-9 * max(1.0, np.abs(b).max())
-    # the same memory layout as the VM's arrays: NumPy's reductions sum in memory order, so a
-    # C-ordered copy of the same numbers gives metrics that differ in the last bit
+    # the same memory layout in both backends (C order, as the buffer writes it): NumPy's reductions
+    # sum in memory order, so equal numbers in another layout could give metrics that differ in the last bit
     for name, b in ref.data.items():
         a = res.data[name]
         assert (a.flags.c_contiguous, a.flags.f_contiguous) == (b.flags.c_contiguous, b.flags.f_contiguous), name
     assert (res.x.flags.f_contiguous, res.x.flags.c_contiguous) == (ref.x.flags.f_contiguous, ref.x.flags.c_contiguous)
+    assert res.x.flags.c_contiguous and res.data["tau"].flags.c_contiguous
 
 
 def test_gains_are_runtime_inputs(loops):
