@@ -27,7 +27,7 @@ import numpy as np
 from flint import arb
 
 from casmm.errors import ConfigError
-from casmm.theory.rigorous.intervals import IntervalFunction, ball_bounds
+from casmm.theory.rigorous.intervals import HINT_OP, IntervalFunction, ball_bounds
 
 __all__ = ["AffineFunction", "FormMatrix", "combine"]
 
@@ -150,11 +150,16 @@ class AffineFunction(IntervalFunction):
     the inputs are arb balls, each non-point entry gets its own noise symbol.
     """
 
-    def __call__(self, *args) -> list[list[arb]]:
-        return [[f.to_ball() for f in out] for out in self.forms(*args)]
+    def __call__(self, *args, hints: dict | None = None) -> list[list[arb]]:
+        return [[f.to_ball() for f in out] for out in self.forms(*args, hints=hints)]
 
-    def forms(self, *args) -> list[list[_Form]]:
-        """The affine forms of every output's nonzeros (column-major), before conversion to balls."""
+    def forms(self, *args, hints: dict | None = None) -> list[list[_Form]]:
+        """The affine forms of every output's nonzeros (column-major), before conversion to balls.
+
+        ``hints``: enclosures of a graph's hint nodes (:class:`IntervalFunction`'s ``hint_nodes``),
+        applied by :meth:`_hinted` (a subclass's; the base class has no hint nodes).
+        """
+        hints = hints or {}
         inp = self._inputs(args)
         flat = [b for a in inp for b in a]
         n = sum(1 for b in flat if not b.is_exact())
@@ -200,6 +205,8 @@ class AffineFunction(IntervalFunction):
                 outs[o[0]][o[1]] = w[i[0]]
             elif op == ca.OP_CONST:
                 w[o[0]] = _Form(float(c), np.zeros(n), 0.0)
+            elif op == HINT_OP:
+                w[o[0]] = self._hinted(w[o[0]], c, hints, n)
             elif op == ca.OP_IF_ELSE_ZERO:
                 cond = w[i[0]].to_ball()
                 if cond.is_finite() and not cond.contains(0):
@@ -211,6 +218,11 @@ class AffineFunction(IntervalFunction):
             else:                      # comparisons, logic, non-smooth ops: the ball rules
                 w[o[0]] = _from_ball(self._other(op, [w[j].to_ball() for j in i]), n)
         return outs
+
+    @staticmethod
+    def _hinted(form: _Form, key_sign, hints: dict, n: int) -> _Form:
+        """The form at a hint node given the hints (here: unchanged; see HintedAffineFunction)."""
+        return form
 
     def _smooth(self, op, x: _Form, n: int) -> _Form:
         Y = x.to_ball()

@@ -47,7 +47,6 @@ from casmm.errors import ConfigError
 from casmm.theory.rigorous import affine as _aff
 from casmm.theory.rigorous.affine import AffineFunction, FormMatrix
 from casmm.theory.rigorous.intervals import (
-    HINT_OP,
     IntervalFunction,
     abs_upper,
     ball_bounds,
@@ -356,70 +355,6 @@ class HintedAffineFunction(AffineFunction):
     of the node's own form and the hint's (the determinant: Cauchy-Binet's form ``hints["det_form"]``
     on the same noise symbols, or the ball ``hints["det"]``; W: the ball of the verified inverse)
     replaces the node's form. Every candidate encloses the node's value, so the result is sound."""
-
-    def forms(self, *args, hints: dict | None = None):
-        hints = hints or {}
-        inp = self._inputs(args)
-        flat = [b for a in inp for b in a]
-        n = sum(1 for b in flat if not b.is_exact())
-        forms, k = [], 0
-        for a in inp:
-            fa = []
-            for b in a:
-                if b.is_exact():
-                    fa.append(_aff._Form(float(b.mid()), np.zeros(n), 0.0))
-                else:
-                    lo, hi = ball_bounds(b)
-                    c = 0.5 * (lo + hi)
-                    coef = np.zeros(n)
-                    coef[k] = max(hi - c, c - lo) * (1 + _aff._U)
-                    fa.append(_aff._Form(c, coef, _aff._U * abs(c) + _aff._TINY))
-                    k += 1
-            forms.append(fa)
-        zero = _aff._Form(0.0, np.zeros(n), 0.0)
-        w = [zero] * self.n_w
-        outs = [[zero] * sp.nnz() for sp in self.out_shapes]
-        for op, o, i, c in self.prog:
-            if op == ca.OP_MUL:
-                w[o[0]] = _aff._mul(w[i[0]], w[i[1]]) if i[0] != i[1] else _aff._sq(w[i[0]])
-            elif op == ca.OP_ADD:
-                w[o[0]] = _aff._lin(w[i[0]], w[i[1]], 1.0, 1.0)
-            elif op == ca.OP_SUB:
-                w[o[0]] = _aff._lin(w[i[0]], w[i[1]], 1.0, -1.0) if i[0] != i[1] else zero
-            elif op == ca.OP_TWICE:
-                w[o[0]] = _aff._lin(w[i[0]], zero, 2.0, 0.0)
-            elif op == ca.OP_NEG:
-                w[o[0]] = _aff._lin(w[i[0]], zero, -1.0, 0.0)
-            elif op == ca.OP_ASSIGN:
-                w[o[0]] = w[i[0]]
-            elif op == ca.OP_DIV:
-                w[o[0]] = _aff._mul(w[i[0]], self._smooth(ca.OP_INV, w[i[1]], n))
-            elif op == ca.OP_SQ:
-                w[o[0]] = _aff._sq(w[i[0]])
-            elif op in _aff._SMOOTH:
-                w[o[0]] = self._smooth(op, w[i[0]], n)
-            elif op == ca.OP_INPUT:
-                w[o[0]] = forms[i[0]][i[1]]
-            elif op == ca.OP_OUTPUT:
-                outs[o[0]][o[1]] = w[i[0]]
-            elif op == ca.OP_CONST:
-                w[o[0]] = _aff._Form(float(c), np.zeros(n), 0.0)
-            elif op == HINT_OP:
-                w[o[0]] = self._hinted(w[o[0]], c, hints, n)
-            elif op == ca.OP_IF_ELSE_ZERO:
-                cond = w[i[0]].to_ball()
-                if cond.is_finite() and not cond.contains(0):
-                    w[o[0]] = w[i[1]]
-                elif cond.is_zero():
-                    w[o[0]] = zero
-                else:
-                    w[o[0]] = _aff._from_ball(self._other(op, [cond, w[i[1]].to_ball()]), n)
-            else:                      # comparisons, logic, non-smooth ops: the ball rules
-                w[o[0]] = _aff._from_ball(self._other(op, [w[j].to_ball() for j in i]), n)
-        return outs
-
-    def __call__(self, *args, hints: dict | None = None):
-        return [[f.to_ball() for f in out] for out in self.forms(*args, hints=hints)]
 
     @staticmethod
     def _hinted(form, key_sign, hints, n):
