@@ -130,6 +130,13 @@ def fmt(x, spec=".4g"):
     return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else format(x, spec))
 
 
+def _ratio(upper, lower) -> float:
+    """``upper / lower`` (inf where the proof did not close or the estimate is missing)."""
+    if upper is None or lower is None or not math.isfinite(upper) or not lower or lower <= 0:
+        return math.inf
+    return upper / lower
+
+
 def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budget_pencil: int = BUDGET_PENCIL) -> None:
     """``proved_bounds.md``: the table and the per-constant details."""
     lines = ["# Proved bounds against sampled estimates (issue 15)", "",
@@ -139,22 +146,28 @@ def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budg
              "the sup over Q(t), default region). *Proved* = an upper bound (lambda1: a lower bound) by ball + affine "
              "arithmetic with branch-and-bound on a superset of the region (fiber dropped); *point* = the best value "
              "the branch-and-bound evaluated on that superset, so [point, proved] brackets its sup. *ratio* = "
-             "proved / point. Default region: the gain study's (delta = 0.1 rad, theta_2 over its range); thin "
+             "proved / point; *÷ sampled* = proved / sampled, the gap between the proof and the gain study's estimate "
+             "on the same (default) region (on the thin tube, a smaller region, proved / sampled is not a bracket and "
+             "is not shown). Default region: the gain study's (delta = 0.1 rad, theta_2 over its range); thin "
              f"tube: delta = {THIN:g} rad on theta, theta_1 and theta_2 around the gains' run. inf = not bounded within "
              "the box budget (docs/theory.md, section 10)."), ""]
-    head = ("| gain set | region | rho(norm z0) sampled | rho proved | Nd sampled | Nd proved / point | "
-            "lambda2 sampled | lambda2 proved | m_hi proved / point (ratio) | lambda1 sampled | lambda1 proved | "
-            "analytic proved |")
+    head = ("| gain set | region | rho(norm z0) sampled | rho proved | Nd sampled | Nd proved / point (ratio) | "
+            "lambda2 sampled | lambda2 proved | m_hi proved / point (ratio) | ÷ sampled: rho, Nd, lambda2 | "
+            "lambda1 sampled | lambda1 proved | analytic proved |")
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         smp = r["sampled"]
         for label in ("default", "thin"):
             d = r[label]
             b = d["bounds"]
+            over = ", ".join(fmt(_ratio(d[k] if k != "Nd" else b["Nd"]["upper"], smp.get(sk)), ".3g")
+                             for k, sk in (("rho_at_z0", "rho_z0"), ("Nd", "Nd_bar"), ("lambda2", "lambda2"))) \
+                if label == "default" else "–"
             lines.append(
                 f"| {r['case']} | {label} | {fmt(smp.get('rho_z0'))} | {fmt(d['rho_at_z0'])} | {fmt(smp.get('Nd_bar'))} | "
-                f"{fmt(b['Nd']['upper'])} / {fmt(b['Nd']['lower'])} | {fmt(smp.get('lambda2'))} | {fmt(d['lambda2'])} | "
-                f"{fmt(b['m_hi']['upper'])} / {fmt(b['m_hi']['lower'])} ({fmt(b['m_hi']['ratio'], '.3g')}) | "
+                f"{fmt(b['Nd']['upper'])} / {fmt(b['Nd']['lower'])} ({fmt(_ratio(b['Nd']['upper'], b['Nd']['lower']), '.3g')}) | "
+                f"{fmt(smp.get('lambda2'))} | {fmt(d['lambda2'])} | "
+                f"{fmt(b['m_hi']['upper'])} / {fmt(b['m_hi']['lower'])} ({fmt(b['m_hi']['ratio'], '.3g')}) | {over} | "
                 f"{fmt(smp.get('lambda1'))} | {fmt(d['lambda1']) if d['lambda1'] > 0 else 'not proved (m_lo bound <= 0)'} | "
                 f"{d['analytic_proved']} |")
     lines += ["", "Per constant (upper / point / boxes / budget exhausted):", ""]
