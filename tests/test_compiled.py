@@ -263,12 +263,17 @@ _DAMAGE_CHILD = textwrap.dedent("""
 """)
 
 
-def _damage_child(cache):
-    """Load (or rebuild) the test library in a fresh process: a crash is a failed test, not a dead pytest."""
-    proc = subprocess.run([sys.executable, "-c", _DAMAGE_CHILD, str(cache)], cwd=REPO, capture_output=True,
+def _run_child(script, cache):
+    """Run ``script`` (load or rebuild the test library) in a fresh process: a crash is a failed test,
+    not a dead pytest. Returns the child's largest relative error against the VM, and its stderr."""
+    proc = subprocess.run([sys.executable, "-c", script, str(cache)], cwd=REPO, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, f"child died with status {proc.returncode} (SIGBUS = -7, SIGSEGV = -11):\n{proc.stderr}"
     return float(proc.stdout.split()[-1]), proc.stderr
+
+
+def _damage_child(cache):
+    return _run_child(_DAMAGE_CHILD, cache)
 
 
 def _truncate(so):
@@ -535,10 +540,7 @@ _KEYED_CHILD = textwrap.dedent("""
 
 
 def _keyed_child(cache):
-    proc = subprocess.run([sys.executable, "-c", _KEYED_CHILD, str(cache)], cwd=REPO, capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, f"child died with status {proc.returncode} (SIGBUS = -7):\n{proc.stderr}"
-    return float(proc.stdout.split()[-1]), proc.stderr
+    return _run_child(_KEYED_CHILD, cache)
 
 
 @codegen

@@ -254,12 +254,16 @@ def test_check_certificate_cli_exit_codes(proved, tmp_path, capsys):
         args.func(args)
 
 
+def _paper_region_inputs():
+    """Condition 1's RegionFunctions and the fixed inputs (g, p, scales) of the paper gains, as lists."""
+    sc = Scenario.paper(1)
+    g, p, s = gain_inputs(Gains.paper(), None, sc)
+    return region_functions(sc), (g.tolist(), p.tolist(), s.tolist())
+
+
 def test_affine_enclosure_contains_samples_and_beats_the_natural_one():
     from casmm.theory.rigorous.affine import AffineFunction
-    sc = Scenario.paper(1)
-    rf = region_functions(sc)
-    g, p, s = gain_inputs(Gains.paper(), None, sc)
-    fx = (g.tolist(), p.tolist(), s.tolist())
+    rf, fx = _paper_region_inputs()
     x, w = np.array([1.005, 1.0, 0.5, -0.5]), 3e-3
     xb = [ball(1.0, 1.01)] + [ball(v - w, v + w) for v in x[1:]]
     aff = AffineFunction(rf.fn["M"])(xb, *fx)[0]
@@ -365,10 +369,7 @@ def test_pencil_inequalities_hold_at_random_configurations():
 def test_pencil_bounds_enclose_samples_where_the_graph_enclosure_fails():
     from casmm.theory.rigorous.affine import AffineFunction
     from casmm.theory.rigorous.constants import lambda_min_lower_affine, pencil_bounds
-    sc = Scenario.paper(1)
-    rf = region_functions(sc)
-    g, p, s = gain_inputs(Gains.paper(), None, sc)
-    fx = (g.tolist(), p.tolist(), s.tolist())
+    rf, fx = _paper_region_inputs()
     c, w = np.array([1.0, 0.5, 0.3, -0.4]), 3e-2
     xb = [ball(1.0, 1.01)] + [ball(v - w, v + w) for v in c[1:]]
     lo, hi = pencil_bounds(rf, xb, fx)
@@ -377,7 +378,7 @@ def test_pencil_bounds_enclose_samples_where_the_graph_enclosure_fails():
     ev = []
     for _ in range(100):
         x = np.r_[rng.uniform(1.0, 1.01), c[1:] + rng.uniform(-w, w, 3)]
-        ev.append(np.linalg.eigvalsh(np.asarray(rf.fn["M"](x, g, p, s)).reshape(3, 3, order="F")))
+        ev.append(np.linalg.eigvalsh(np.asarray(rf.fn["M"](x, *fx)).reshape(3, 3, order="F")))
     ev = np.array(ev)
     assert 0.15 < lo <= ev[:, 0].min()          # measured 0.176 against 0.197
     assert ev[:, -1].max() <= hi                 # inf on this box: the small eigenvalue of J'J (5e-3) is not resolved
@@ -385,7 +386,7 @@ def test_pencil_bounds_enclose_samples_where_the_graph_enclosure_fails():
     xb = [ball(1.0, 1.01)] + [ball(v - w, v + w) for v in c[1:]]
     _, hi = pencil_bounds(rf, xb, fx, which=("hi",))
     top = max(np.linalg.eigvalsh(np.asarray(rf.fn["M"](np.r_[rng.uniform(1.0, 1.01), c[1:] + rng.uniform(-w, w, 3)],
-                                                        g, p, s)).reshape(3, 3, order="F"))[-1] for _ in range(100))
+                                                        *fx)).reshape(3, 3, order="F"))[-1] for _ in range(100))
     assert top <= hi < 1.05 * top
 
 
