@@ -7,6 +7,7 @@ force loop, K_lambda and the filter's tau_f all enter within 200 samples.
 import math
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -48,6 +49,32 @@ def test_gradient_matches_central_differences():
                    for e in np.eye(th.size)])
     assert np.abs(dJ[9]) > 1e-4 and np.abs(dJ[10]) > 1e-4     # K_lambda and tau_f do enter
     assert np.allclose(dJ, fd, rtol=1e-5, atol=1e-6 * np.abs(dJ).max()), np.c_[dJ, fd]
+
+
+@pytest.mark.parametrize("limits", [ActuatorLimits.from_params(), None], ids=["limits", "no-limits"])
+def test_sampled_objective_gradient_equals_reverse_mode(limits):
+    """The sampled objective's adjoint gradients (J's and the peak ratio's) against CasADi's reverse
+    mode through the same horizon (SHORT), the limits active (the clip's subgradient is the same in
+    both), delay 1, the filter and noise. Same derivative, other order of operations: 1e-12 of the
+    gradient's scale is ~1e4 eps for sums over 200 samples (measured ~3e-15 over 2,000)."""
+    lp = SampledLoop(RobustController(), SHORT, delay=1, filter_tau=0.02, limits=limits,
+                     force_noise=True, filter_input=True)
+    fv = sampled_objective(lp, gradient=False)
+    syms = [ca.MX.sym(fv.name_in(i), fv.sparsity_in(i)) for i in range(fv.n_in())]
+    J, _, sp = fv(*syms)
+    rev = ca.Function("rev", syms, [J, ca.gradient(J, syms[0]), sp, ca.gradient(sp, syms[0])])
+    inp = lp.inputs(n_steps=lp.n_steps, noise_std=0.05, seed=3)
+    args = [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :],
+            np.array([0.01, 0.01, 0.01, 0.1, 50.0, 5.0])]
+    th = theta_of(HAND_GAINS, HAND_FILTER_TAU) + 0.1 * np.cos(np.arange(11))
+    want = [np.asarray(v).ravel() for v in rev(th, *args)]
+    both = sampled_objective(lp)(th, *args)
+    only_j = sampled_objective(lp, peak_gradient=False)(th, *args)
+    assert float(both[0]) == want[0][0] == float(only_j[0])     # the value is the same expression
+    for got, ref in ((both[1], want[1]), (both[4], want[3]), (only_j[1], want[1])):
+        got = np.asarray(got).ravel()
+        assert np.abs(ref).max() > 0 and np.allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max()), (got, ref)
+    assert sampled_objective(lp, peak_gradient=False).name_out() == ["J", "dJ", "metrics", "speak"]
 
 
 def test_saturated_samples_pass_the_subgradient():

@@ -10,7 +10,8 @@ Objective. Per scenario ``s``, ``J_s = sum_m w_m metric_m / ref_m`` with the met
 :func:`casmm.theory.synthesis.tracking.tracking_metrics` (the continuous search's definitions,
 imported) normalised by those of the reference gains ``x0`` on the same scenario (by default the
 embedded study's hand-derived shipping gains, so ``J_s(x0) = sum w``), differentiated exactly by
-CasADi's reverse AD through the sampled loop's ``mapaccum``. Over the set the robust objective is
+the sampled loop's discrete adjoint (:mod:`casmm.loop.adjoint`: one run, then one backward sweep
+of the step's vector-Jacobian product). Over the set the robust objective is
 the log-sum-exp smooth maximum ``T log sum_s exp(J_s / T)`` (an upper bound of ``max_s J_s``
 within ``T log S``; ``aggregate="lse"``, default ``T = 0.05``), or the CVaR of the worst
 fraction ``1 - alpha`` (``aggregate="cvar"``, a subgradient), or the mean.
@@ -39,10 +40,11 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from casmm.compiled import compile_function, compiler_available
+from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
 from casmm.control.gains import Gains, gain_vector
 from casmm.control.robust import RobustController
 from casmm.errors import ConfigError
+from casmm.loop.adjoint import horizon_adjoint, interleave_seeds
 from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.scenario.sets import SampledScenario, ScenarioSet
@@ -52,7 +54,8 @@ from casmm.theory.synthesis.problem import SEARCH_METRICS, TuneResult, gains_fro
 from casmm.theory.synthesis.tracking import TimeBudget, gain_entry_names, smooth_peak, tracking_metrics
 
 __all__ = ["SAMPLED_ENTRY_NAMES", "SAMPLED_BOUNDS", "HAND_GAINS", "HAND_FILTER_TAU", "SampledSetup",
-           "SampledProblem", "sampled_objective", "tune_sampled", "theta_of", "design_of", "AGGREGATES"]
+           "SampledProblem", "sampled_objective", "tune_sampled", "tune_nelder_mead", "theta_of", "design_of",
+           "AGGREGATES"]
 
 #: The searched entries: the robust gain vector (GAIN_LAYOUT order) and the filter time constant.
 SAMPLED_ENTRY_NAMES = tuple(gain_entry_names()) + ("tau_f",)
@@ -166,14 +169,21 @@ def wall_of(member: SampledScenario) -> tuple[float, float]:
 
 
 def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: int | None = None,
-                      smooth: float = 1e-3, temperature: float = 1.0, gradient: bool = True) -> ca.Function:
+                      smooth: float = 1e-3, temperature: float = 1.0, gradient: bool = True,
+                      peak_gradient: bool = True) -> ca.Function:
     """One scenario's normalised objective through ``loop`` (needs ``force_noise`` and ``filter_input``).
 
     ``(theta[11], x0, p_plant, scales, wall, noise[1 x N], ref[6]) -> (J, dJ, metrics[6], speak, dspeak)``
     with ``theta = [log g, log tau_f]``, ``J = sum_m w_m metric_m / ref_m`` (:func:`tracking_metrics`)
     and ``speak`` the smooth peak of the commanded torque over its limit (:func:`smooth_peak` of
     ``tau_cmd / tau_lim``; of ``tau`` when the loop has no limits). ``gradient=False`` leaves out
-    ``dJ`` and ``dspeak`` (the derivative-free baseline's Function).
+    ``dJ`` and ``dspeak`` (the derivative-free baseline's Function); ``peak_gradient=False`` leaves
+    out ``dspeak`` only (a search without a peak constraint: the backward sweep then carries one
+    adjoint direction instead of two, 40 % less work).
+
+    The gradients are the loop's discrete adjoint (:func:`casmm.loop.adjoint.horizon_adjoint`), not
+    CasADi's reverse mode through the horizon's nested mapaccum: the same derivative (equal to
+    round-off, tests/theory/test_synthesis_sampled.py) at ~3.5 instead of ~12 times a value's cost.
     """
     if not (loop.force_noise and loop.filter_input):
         raise ConfigError("loop: the sampled objective needs SampledLoop(force_noise=True, filter_input=True)")
@@ -188,21 +198,48 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
     inp = loop.inputs()
     t = (np.arange(N) * loop.dt)[None, :]
     res = F(x0, t, loop.dt, ca.repmat(g, 1, N), inp["p_ctrl"], pp, sc, wall, noise, beta)
-    Y = res[1]
+    ins, names = [th, x0, pp, sc, wall, noise, ref], ["theta", "x0", "p_plant", "scales", "wall", "noise", "ref"]
+    tau_cmd = res[2] if loop.limits is not None else None     # the step logs tau_cmd only with limits
+    if not gradient:
+        J, mv, speak = _objective_terms(loop, res[1], tau_cmd, ref, w, N, smooth, temperature)
+        return ca.Function("sampled_objective_value", ins, [J, mv, speak], names, ["J", "metrics", "speak"])
+    # The gradient by the loop's discrete adjoint (casmm.loop.adjoint): the terms as a Function of the
+    # horizon's outputs give the per-sample seeds, one backward sweep carries J's and speak's at once.
+    outs = [res[1]] + ([tau_cmd] if tau_cmd is not None else [])
+    syms = [ca.MX.sym(n, o.sparsity()) for n, o in zip(("y", "tau_cmd"), outs)]
+    Js, mvs, sps = _objective_terms(loop, syms[0], syms[1] if len(syms) > 1 else None, ref, w, N, smooth,
+                                    temperature)
+    terms = ca.Function("sampled_objective_terms", syms + [ref],
+                        [Js, mvs, sps] + [ca.gradient(Js, v) for v in syms] + [ca.gradient(sps, v) for v in syms])
+    J, mv, speak, *bars = terms(*outs, ref)
+    n_dir = 2 if peak_gradient else 1
+    seeds = [interleave_seeds(*((bars[i], bars[len(syms) + i]) if peak_gradient else (bars[i],)))
+             for i in range(len(syms))]
+    states = ca.horzcat(x0, res[0][:, :N - 1])
+    back = horizon_adjoint(loop.step, N, ("g", "beta"), n_dir=n_dir,
+                           constant=("dt", "g", "p_ctrl", "p_plant", "scales", "wall", "beta"))
+    out = back(states, t, loop.dt, g, inp["p_ctrl"], pp, sc, wall, noise, beta, *seeds)
+    # per-step adjoints alternate J's and speak's columns; theta enters through g = exp(.) and beta
+    adj = ca.vertcat(out[1], out[2])
+    dJ = ca.jtimes(ca.vertcat(g, beta), th, ca.sum2(adj[:, 0::n_dir]), True)
+    if not peak_gradient:
+        return ca.Function("sampled_objective_j", ins, [J, dJ, mv, speak], names, ["J", "dJ", "metrics", "speak"])
+    dsp = ca.jtimes(ca.vertcat(g, beta), th, ca.sum2(adj[:, 1::2]), True)
+    return ca.Function("sampled_objective", ins, [J, dJ, mv, speak, dsp], names,
+                       ["J", "dJ", "metrics", "speak", "dspeak"])
+
+
+def _objective_terms(loop, Y, tau_cmd, ref, w, N, smooth, temperature):
+    """``(J, metrics, speak)`` of a horizon's outputs ``Y`` (LOOP_OUTPUTS rows) and commanded torque."""
     o = {name: Y[off:off + size, :] for name, (off, size) in offsets(LOOP_OUTPUTS).items()}
     met = tracking_metrics(o, N, loop.dt, smooth)
     J = sum(w[m] * met[m] / ref[i] for i, m in enumerate(SEARCH_METRICS) if w[m])
     if loop.limits is not None:
         lim = ca.DM(loop.limits.tau_lim)
-        speak = smooth_peak(res[2] / ca.repmat(lim, 1, N), smooth / float(lim.full().min()), temperature / 100.0)
+        speak = smooth_peak(tau_cmd / ca.repmat(lim, 1, N), smooth / float(lim.full().min()), temperature / 100.0)
     else:
         speak = smooth_peak(o["tau"], smooth, temperature)
-    mv = ca.vertcat(*[met[m] for m in SEARCH_METRICS])
-    ins, names = [th, x0, pp, sc, wall, noise, ref], ["theta", "x0", "p_plant", "scales", "wall", "noise", "ref"]
-    if gradient:
-        return ca.Function("sampled_objective", ins, [J, ca.gradient(J, th), mv, speak, ca.gradient(speak, th)],
-                           names, ["J", "dJ", "metrics", "speak", "dspeak"])
-    return ca.Function("sampled_objective_value", ins, [J, mv, speak], names, ["J", "metrics", "speak"])
+    return J, ca.vertcat(*[met[m] for m in SEARCH_METRICS]), speak
 
 
 def aggregate(values: np.ndarray, grads: np.ndarray, how: str, temperature: float, alpha: float):
@@ -268,19 +305,25 @@ class SampledProblem:
         d = member.scenario().disturbance
         return (d.ext_scale, d.unc_scale)
 
-    def function(self, member, gradient: bool = True) -> ca.Function:
-        """The member's objective Function (compiled with the setup's backend; one per loop structure)."""
+    def function(self, member, gradient: bool = True, peak: bool = True) -> ca.Function:
+        """The member's objective Function (compiled with the setup's backend; one per loop structure).
+        ``peak=False``: without the peak ratio's gradient (:func:`sampled_objective`'s ``peak_gradient``)."""
         lp = loop_for(member, self.setup)
-        key = (id(lp), self.n_steps(member), gradient)
+        peak = bool(peak) and gradient
+        key = (id(lp), self.n_steps(member), gradient, peak)
         if key not in self._funs:
-            f = sampled_objective(lp, dict(self.setup.weights), self.n_steps(member), gradient=gradient)
+            f = sampled_objective(lp, dict(self.setup.weights), self.n_steps(member), gradient=gradient,
+                                  peak_gradient=peak)
             if self.setup.backend == "compiled":
-                f = compile_function(f, with_derivatives=False)
+                # EXACT_FLAGS: -O3 -march=native without FP contraction, bit-identical to -O1 (the
+                # loop's own libraries use them too); the adjoint sweep is ~35 % faster with them
+                f = compile_function(f, flags=EXACT_FLAGS)
             self._funs[key] = f
         return self._funs[key]
 
-    def per_scenario(self, theta, gradient: bool = True):
-        """``[(J_s, dJ_s, metrics_s, speak_s, dspeak_s)]`` of every member (normalised by :attr:`refs`)."""
+    def per_scenario(self, theta, gradient: bool = True, peak: bool = True):
+        """``[(J_s, dJ_s, metrics_s, speak_s, dspeak_s)]`` of every member (normalised by :attr:`refs`);
+        ``dspeak_s`` is None without ``gradient`` or ``peak``."""
         if self.refs is None:
             self.refs = {}
             th_ref = theta_of(*self.reference)
@@ -294,34 +337,35 @@ class SampledProblem:
                 self.refs[m] = np.maximum(mv, 1e-12)
         rows = []
         for m in self.scenarios:
-            out = self.function(m, gradient)(np.asarray(theta, float), *self._args(m), self.refs[m])
+            out = self.function(m, gradient, peak)(np.asarray(theta, float), *self._args(m), self.refs[m])
             if gradient:
                 rows.append((float(out[0]), np.asarray(out[1]).ravel(), np.asarray(out[2]).ravel(), float(out[3]),
-                             np.asarray(out[4]).ravel()))
+                             np.asarray(out[4]).ravel() if peak else None))
             else:
                 rows.append((float(out[0]), None, np.asarray(out[1]).ravel(), float(out[2]), None))
         return rows
 
-    def parts(self, theta, gradient: bool = True):
+    def parts(self, theta, gradient: bool = True, peak: bool = True):
         """``(v, G, speak, dspeak)``: per-scenario objectives ``v`` (S) and gradients ``G`` (S x n), the
-        largest smooth peak ratio and its gradient. Non-finite values (the step left the region where
-        the loop is stable) become ``v = 1e3`` with a zero gradient, so a line search steps back."""
-        rows = self.per_scenario(theta, gradient)
+        largest smooth peak ratio and its gradient (None without ``peak``). Non-finite values (the
+        step left the region where the loop is stable) become ``v = 1e3`` with a zero gradient, so a
+        line search steps back."""
+        rows = self.per_scenario(theta, gradient, peak)
         n = len(SAMPLED_ENTRY_NAMES)
         v = np.array([r[0] for r in rows])
         sp = np.array([r[3] for r in rows])
         G = np.vstack([r[1] for r in rows]) if gradient else np.zeros((len(rows), n))
-        Gs = np.vstack([r[4] for r in rows]) if gradient else np.zeros((len(rows), n))
+        Gs = np.vstack([r[4] for r in rows]) if gradient and peak else np.zeros((len(rows), n))
         bad = ~(np.isfinite(v) & np.all(np.isfinite(G), axis=1))
         v[bad], G[bad] = 1e3, 0.0
         if not (np.all(np.isfinite(sp)) and np.all(np.isfinite(Gs))):
             sp, Gs = np.full_like(sp, 1e9), np.zeros_like(Gs)
         i = int(np.argmax(sp))
-        return v, G, float(sp[i]), Gs[i]
+        return v, G, float(sp[i]), (Gs[i] if gradient and peak else None)
 
-    def objective(self, theta, gradient: bool = True):
+    def objective(self, theta, gradient: bool = True, peak: bool = True):
         """``(J, dJ, speak, dspeak)``: the robust aggregate over the set (:meth:`parts`)."""
-        v, G, sp, dsp = self.parts(theta, gradient)
+        v, G, sp, dsp = self.parts(theta, gradient, peak)
         J, dJ = aggregate(v, G, self.how, self.temperature, self.alpha)
         return J, dJ, sp, dsp
 
@@ -472,7 +516,8 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     say(f"sampled objective: {len(problem.scenarios)} scenarios, backend {problem.setup.backend} "
         "(building and compiling the objective and its gradient)")
     tic = time.perf_counter()
-    problem.per_scenario(th_start, gradient=True)      # build/compile before the clock starts
+    peak = max_peak_ratio is not None           # the peak ratio's gradient only for its constraint
+    problem.per_scenario(th_start, gradient=True, peak=peak)      # build/compile before the clock starts
     problem.per_scenario(th_start, gradient=False)
     say(f"  ready in {time.perf_counter() - tic:.0f} s")
     cache = {}
@@ -482,7 +527,7 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     def parts(z):
         key = tuple(np.round(z[:n], 14))
         if key not in cache:
-            cache[key] = problem.parts(np.asarray(z[:n], float), gradient=True)
+            cache[key] = problem.parts(np.asarray(z[:n], float), gradient=True, peak=peak)
         return cache[key]
 
     def obj(x):
@@ -505,7 +550,7 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
         if budget.spent():
             raise StopIteration
 
-    say(f"gradient search ({method}, exact gradients through the sampled loop's mapaccum"
+    say(f"gradient search ({method}, exact gradients by the sampled loop's discrete adjoint"
         + (", worst case in epigraph form)" if epigraph else ")"))
     bounds = list(zip(lo, hi))
     if method == "lbfgsb":
@@ -557,10 +602,38 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     return out
 
 
-def _nelder_mead(problem, th_start, lo, hi, wall_limit, seed, max_peak_ratio, margin, x0, tf0, say):
+def tune_nelder_mead(problem: SampledProblem, x0: Gains | None = None, filter_tau0: float | None = None,
+                     max_evaluations: int = 300, seed: int = 0, span: float | None = 30.0, margin: bool = True,
+                     progress=None) -> TuneResult:
+    """Nelder-Mead on the robust sampled objective with a fixed *evaluation* budget: deterministic.
+
+    The same search as :func:`tune_sampled`'s baseline (seeded simplex of log-gain steps 0.3, the
+    value-only compiled objective, the best points checked by :meth:`SampledProblem.evaluate`), but
+    stopped after ``max_evaluations`` objective values instead of a wall time, so its result does
+    not depend on the machine's speed and can be shipped. Why a derivative-free search ships at all:
+    docs/control.md, "Why the gradient loses here" (one training scenario's objective is rough).
+    """
+    if not (isinstance(max_evaluations, int) and max_evaluations >= 2):
+        raise ConfigError(f"max_evaluations: expected an integer >= 2, got {max_evaluations!r}")
+    if span is not None and not span > 1:
+        raise ConfigError(f"span: expected a factor > 1 or None, got {span!r}")
+    say = progress or (lambda msg: None)
+    x0 = x0 or HAND_GAINS
+    tf0 = HAND_FILTER_TAU if filter_tau0 is None else float(filter_tau0)
+    th0 = theta_of(x0, tf0)
+    lo, hi = _box(th0, span)
+    th_start = np.clip(th0, lo, hi)
+    problem.per_scenario(th_start, gradient=False)
+    say(f"derivative-free search (Nelder-Mead, {max_evaluations} evaluations)")
+    return _nelder_mead(problem, th_start, lo, hi, math.inf, seed, None, margin, x0, tf0, say,
+                        max_evaluations=max_evaluations)
+
+
+def _nelder_mead(problem, th_start, lo, hi, wall_limit, seed, max_peak_ratio, margin, x0, tf0, say,
+                 max_evaluations: int = 100000):
     """Nelder-Mead on the same robust objective's value (penalised peak ratio), seeded simplex,
-    stopped once ``wall_limit`` seconds are spent; its best points are then checked as the
-    gradient search's are (:func:`_accept_best`)."""
+    stopped once ``wall_limit`` seconds are spent or after ``max_evaluations`` values; its best
+    points are then checked as the gradient search's are (:func:`_accept_best`)."""
     budget = TimeBudget(wall_limit)
     hist, best = [], {"J": math.inf}
     candidates = []
@@ -584,7 +657,7 @@ def _nelder_mead(problem, th_start, lo, hi, wall_limit, seed, max_peak_ratio, ma
     simplex = np.vstack([th_start] + [np.clip(th_start + 0.3 * rng.standard_normal(th_start.size), lo, hi)
                                       for _ in range(th_start.size)])
     minimize(f, th_start, method="Nelder-Mead", bounds=list(zip(lo, hi)), callback=stop,
-             options={"initial_simplex": simplex, "maxfev": 100000, "xatol": 1e-4, "fatol": 1e-7})
+             options={"initial_simplex": simplex, "maxfev": max_evaluations, "xatol": 1e-4, "fatol": 1e-7})
     got = _accept_best(problem, candidates, margin, say)
     if got is None:
         J, x, ev, status = f(th_start), th_start, problem.evaluate(*design_of(th_start), margin=margin), \
@@ -597,5 +670,6 @@ def _nelder_mead(problem, th_start, lo, hi, wall_limit, seed, max_peak_ratio, ma
     return TuneResult(g, float(J), status, "sampled robust (Nelder-Mead, derivative-free)", budget.elapsed(),
                       metrics=ev, history=hist,
                       provenance={"method": "nelder-mead", "seed": seed, "wall_limit_s": wall_limit, "filter_tau": tf,
+                                  "max_evaluations": max_evaluations,
                                   "x0": x0.to_dict(), "filter_tau0": tf0, "n_evaluations": len(hist),
                                   "rejected_iterates": rejected})
