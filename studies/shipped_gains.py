@@ -5,15 +5,19 @@ Writes ``results/shipped_gains.json`` — a gains file (``casmm engine --gains``
 report's numbers under ``"report"`` — and ``results/shipped_gains.md``.
 
 1. Synthesis: :func:`casmm.theory.synthesis.sampled.tune_sampled` on the ``ship-train`` scenario
-   set (L-BFGS-B with exact gradients through the sampled loop, and Nelder-Mead at the same wall
-   time), started from the embedded study's hand-derived gains (k_3 = 200, K_lambda = 1.1, 20 ms
-   filter), ``--max-iter`` iterations (what binds, so the shipped gains do not depend on the
-   machine's speed; ``--time-limit`` is a cap). The baseline is wall-time limited, so its numbers
-   (and every wall time) are not reproducible bit for bit.
+   set (L-BFGS-B with exact gradients by the sampled loop's discrete adjoint, and Nelder-Mead at the
+   same wall time as the comparison), started from the embedded study's hand-derived gains (k_3 =
+   200, K_lambda = 1.1, 20 ms filter), ``--max-iter`` iterations (what binds, so the result does not
+   depend on the machine's speed; ``--time-limit`` is a cap); then
+   :func:`~casmm.theory.synthesis.sampled.tune_nelder_mead`, Nelder-Mead with a fixed budget of
+   ``--nm-evaluations`` values (deterministic too). The shipped gains are the better of these two
+   deterministic results on the training objective. The equal-time baseline is wall-time limited,
+   so its numbers (and every wall time) are not reproducible bit for bit.
 2. casmm's sampled loop, every scenario of ``ship-train`` and ``ship-validate``: the shipped
    gains, the hand gains and Table 5 (with the hand filter), metrics and the robust objective.
-3. MuJoCo (``casmm.engine``): torque and cascade modes, conditions 1 and 2, the full 12 s with the
-   one-sample-delayed force through each design's filter, at 1 kHz.
+3. MuJoCo (``casmm.engine``): torque and cascade modes (the cascade with the arm angle command's
+   anti-windup, :data:`SHIP_CASCADE`, also written into the gains file), conditions 1 and 2, the
+   full 12 s with the one-sample-delayed force through each design's filter, at 1 kHz.
 4. The C export with the shipped gains and the filter inside the exported loop step
    (``casmm.export.export(..., delay=1, filter_tau=tau_f, build=True)``) and its ``make check``.
 
@@ -36,12 +40,13 @@ import numpy as np
 
 from casmm.control import make_controller
 from casmm.control.gains import Gains, SensorModel
+from casmm.engine.cascade import CascadeSettings
 from casmm.engine.loop import EngineLoop, EngineOptions
 from casmm.scenario import Scenario
 from casmm.scenario.sets import ScenarioSet
 from casmm.store import RowStore, atomic_write_text, cache_dir, configure_progress_log, digest, source_digest
 from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SampledProblem, SampledSetup,
-                                            tune_sampled)
+                                            tune_nelder_mead, tune_sampled)
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = logging.getLogger("casmm.studies.shipped_gains")
@@ -51,6 +56,9 @@ SOURCES = ("casmm/loop", "casmm/control", "casmm/model", "casmm/scenario", "casm
 #: The issue's targets (1-sample delayed sensor at 1 kHz, engine torque and cascade, conditions 1 and 2).
 TARGET_RMSE_P = 0.02
 TARGET_RMSE_F = 0.5
+#: The cascade the shipped gains run on (docs/control.md, "The cascade mode"): the model rate of the law's
+#: torque, with the arm angle command's anti-windup. Written into the gains file's "cascade" section.
+SHIP_CASCADE = CascadeSettings(arm_anti_windup=True)
 ENGINE_KEYS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "peak_tau")
 
 
@@ -79,6 +87,19 @@ def tune_row(rows, problem, time_limit, max_iter) -> dict:
     return rows.add(row)
 
 
+def nelder_mead_row(rows, problem, max_evaluations) -> dict:
+    """The derivative-free search with a fixed evaluation budget (cached; deterministic)."""
+    key = digest("nelder-mead", problem.describe(), max_evaluations, length=24)
+    row = rows.get(key)
+    if row is not None:
+        return row
+    r = tune_nelder_mead(problem, max_evaluations=max_evaluations, progress=_say)
+    row = {"key": key, "section": "nelder-mead", "gains": r.gains.to_dict(), "filter_tau": r.provenance["filter_tau"],
+           "J": r.objective, "status": r.status, "wall_s": r.wall_s, "n_evaluations": r.provenance["n_evaluations"],
+           "rejected": len(r.provenance["rejected_iterates"])}
+    return rows.add(row)
+
+
 def sampled_row(rows, problem: SampledProblem, design) -> dict:
     """Every scenario of ``problem`` with ``design`` in casmm's sampled loop (cached)."""
     key = digest("sampled", problem.describe(), design["gains"].to_dict(), design["filter_tau"], length=24)
@@ -98,11 +119,13 @@ def sampled_row(rows, problem: SampledProblem, design) -> dict:
 
 def engine_row(rows, design, mode, condition) -> dict:
     """One MuJoCo run: ``mode``, the condition, delayed force through the design's filter, 1 kHz (cached)."""
-    key = digest("engine", design["gains"].to_dict(), design["filter_tau"], mode, condition, length=24)
+    cascade = SHIP_CASCADE if mode == "cascade" else CascadeSettings()
+    key = digest("engine", design["gains"].to_dict(), design["filter_tau"], mode, condition, cascade.to_dict(),
+                 length=24)
     row = rows.get(key)
     if row is not None:
         return row
-    opts = EngineOptions(mode=mode, force_measurement="delayed", filter_tau=design["filter_tau"])
+    opts = EngineOptions(mode=mode, force_measurement="delayed", filter_tau=design["filter_tau"], cascade=cascade)
     tic = time.perf_counter()
     with np.errstate(all="ignore"):
         res = EngineLoop(make_controller("robust", design["gains"]), Scenario.paper(condition), opts).run(
@@ -153,24 +176,29 @@ def _tv(m):
 
 
 def report(tune, designs, sampled, engine, exp, wall_s) -> str:
-    g, b = tune["gradient"], tune["baseline"]
+    g, b, nm = tune["gradient"], tune["baseline"], tune["fixed_budget"]
     ship = designs[0]
     L = ["# Shipped gains: synthesis on the sampled-data loop", "",
          "Generated by `studies/shipped_gains.py` (issue 13); do not edit. Gains file: `results/shipped_gains.json` "
          "(its `\"sensor\"` section is the sensor model below; `casmm engine --force-measurement delayed --gains "
-         "results/shipped_gains.json` uses its filter).", "",
+         "results/shipped_gains.json` uses its filter, and `--mode cascade` its `\"cascade\"` section: the arm angle "
+         "command's anti-windup).", "",
          "## The gains and the sensor model they assume", "",
          f"* k = {', '.join(_f(v) for v in ship['gains'].k)}; "
          f"alpha1 = {', '.join(_f(v) for v in ship['gains'].alpha1)}; "
          f"alpha2 = {', '.join(_f(v) for v in ship['gains'].alpha2)}; K_λ = {_f(ship['gains'].K_lambda[0])}",
          f"* force sensor: delay 1 sample, first-order filter tau_f = {_f(ship['filter_tau'] * 1e3)} ms; "
          "control rate 1000 Hz (ZOH), torque limits 3 / 3 / 10 / 10 N m (wheels also by traction mu N r_w).",
-         "* Search (simulated): L-BFGS-B with exact gradients (CasADi reverse AD through the sampled loop's mapaccum) "
+         "* Search (simulated): L-BFGS-B with exact gradients (the sampled loop's discrete adjoint, casmm.loop.adjoint) "
          f"on `ship-train`, the log-sum-exp worst case of the per-scenario objective normalised by the hand gains "
          f"(hand gains = 6 per scenario): {_f(g['J_start'])} -> {_f(g['J'])} in {_f(g['wall_s'], '.0f')} s "
          f"({g['n_iterations']} iterations; {g['rejected']} better iterates refused by the simulation checks). "
          f"Nelder-Mead at the same wall time ({b['n_evaluations']} evaluations): {_f(b['J'])} "
-         f"({'the gradient search is better' if g['J'] < b['J'] else 'the baseline is as good or better'}).",
+         f"({'the gradient search is better' if g['J'] < b['J'] else 'the baseline is as good or better'}; "
+         "docs/control.md, \"Why the gradient loses here\").",
+         f"* Nelder-Mead with a fixed budget of {nm['n_evaluations']} evaluations (deterministic; {_f(nm['wall_s'], '.0f')} s): "
+         f"{_f(nm['J'])}. **Shipped: the {tune['shipped_from']} result**, the better of the two deterministic "
+         "searches on ship-train (both passed the same simulation checks).",
          "", "## casmm's sampled loop, every scenario", "",
          "Objective: the robust value on the set (lower is better; the hand gains score the log-sum-exp of 6 per "
          "scenario). `refused`: diverged, chattering at the torque limits, or not surviving 2 x K_λ.", "",
@@ -226,6 +254,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=900.0,
                     help="synthesis wall-time cap (s, default 900; the Nelder-Mead baseline gets the gradient "
                          "run's time)")
+    ap.add_argument("--nm-evaluations", type=int, default=300,
+                    help="evaluation budget of the deterministic Nelder-Mead search (default 300; it levels off "
+                         "near 5.71 after ~250 on ship-train)")
     ap.add_argument("--rows", default=str(cache_dir("shipped-gains") / "rows.jsonl"),
                     help="resume file (default in the per-user cache folder, $CASMM_CACHE_DIR/shipped-gains)")
     ap.add_argument("--fresh", action="store_true", help="ignore finished rows and start over")
@@ -245,8 +276,15 @@ def main(argv=None) -> int:
     problem = SampledProblem(train, setup)
     _say("1. synthesis on ship-train")
     tune = tune_row(rows, problem, args.time_limit, args.max_iter)
-    shipped = Gains.from_dict(tune["gradient"]["gains"])
-    designs = [_design("shipped", shipped, tune["gradient"]["filter_tau"]),
+    nm = nelder_mead_row(rows, problem, args.nm_evaluations)
+    # ship the better of the two deterministic searches on the training objective (both accepted by the
+    # same simulation checks); the equal-wall-time baseline is the comparison, not a candidate (its
+    # result depends on the machine's speed)
+    source = "gradient" if tune["gradient"]["J"] <= nm["J"] else "nelder-mead"
+    best = tune["gradient"] if source == "gradient" else nm
+    tune = dict(tune, fixed_budget=nm, shipped_from=source)
+    shipped = Gains.from_dict(best["gains"])
+    designs = [_design("shipped", shipped, best["filter_tau"]),
                _design("hand", HAND_GAINS, HAND_FILTER_TAU),
                _design("Table 5", Gains.paper(), HAND_FILTER_TAU)]
     _say("2. casmm's sampled loop, every scenario")
@@ -267,7 +305,7 @@ def main(argv=None) -> int:
            "designs": [{"name": d["name"], "gains": d["gains"].to_dict(), "filter_tau": d["filter_tau"]}
                        for d in designs],
            "scenario_sets": {"train": train.to_dict(), "validate": val.to_dict()}, "setup": problem.describe()}
-    shipped.to_file(out / "shipped_gains.json", sensor=sensor.to_dict(), loop="sampled",
+    shipped.to_file(out / "shipped_gains.json", sensor=sensor.to_dict(), cascade=SHIP_CASCADE.to_dict(), loop="sampled",
                     tool="studies/shipped_gains.py", report=rep)
     atomic_write_text(out / "shipped_gains.md", report(tune, designs, sampled, engine, exp, wall_s))
     print(f"wrote {out / 'shipped_gains.json'}, {out / 'shipped_gains.md'} in {wall_s:.0f} s")

@@ -337,7 +337,7 @@ def read_gains_file(path, controller: str = "robust"):
                           f"{', '.join(n for n, _ in GAIN_LAYOUT[controller])}")
     raw = data["gains"] if nested else data
     raw = decode_nonfinite({k: v for k, v in raw.items()
-                            if k not in ("controller", NULL_SPACE_KEY, SENSOR_KEY, *STAMP_KEYS)})
+                            if k not in ("controller", NULL_SPACE_KEY, SENSOR_KEY, "cascade", *STAMP_KEYS)})
     provenance = decode_nonfinite({k: v for k, v in data.items() if k != "gains"}) if nested else {}
     try:
         return cls.from_dict(raw, source=f"gains file {p}"), provenance
