@@ -53,6 +53,14 @@ def add_parser(sub) -> None:
                    help="controller rate in Hz, a multiple of 1000 (default 1000; the engine steps at this rate)")
     p.add_argument("--half-linear-command", action="store_true",
                    help="cascade mode: halve the linear velocity command as the paper's Gazebo study did")
+    p.add_argument("--cascade-command", default=None, choices=["commanded", "limited"],
+                   help="cascade mode: the torque whose model rate the velocity command integrates: commanded = "
+                        "the controller's torque as it is, limited = clipped at the actuator limits (what the "
+                        "motors give). Default: the --gains file's \"cascade\" section, else commanded")
+    p.add_argument("--arm-anti-windup", default=None, choices=["on", "off"],
+                   help="cascade mode: keep the arm angle command within torque limit / Kp of the measured angle "
+                        "and reset the arm velocity command where it was clamped (docs/engine.md). Default: the "
+                        "--gains file's \"cascade\" section, else off")
     p.add_argument("--noise", type=real(0, low_open=False), nargs=3, default=None, metavar=("Q", "NU", "F"),
                    help="measurement noise standard deviations: q (m, rad), nu (rad/s), force (N)")
     p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the measurement noise (default 0)")
@@ -115,11 +123,51 @@ def _filter_tau(args):
     return sensor.filter_tau
 
 
+def cascade_from_options(args):
+    """The :class:`~casmm.engine.cascade.CascadeSettings` of the cascade options and the gains file.
+
+    Each of ``command_torque`` and ``arm_anti_windup`` is the option's if given (the option wins),
+    else the ``--gains`` file's ``"cascade"`` section's (:meth:`CascadeSettings.from_dict`), else
+    the default; ``--half-linear-command`` sets ``linear_command_scale = 0.5``. In torque mode the
+    options are refused by :func:`_run` and a file's section does not apply (the defaults).
+
+    Raises
+    ------
+    CliError
+        A bad ``"cascade"`` section (one line naming the file and the key).
+    """
+    import json
+    from dataclasses import replace
+    from pathlib import Path
+
+    from casmm.engine.cascade import CASCADE_KEY, CascadeSettings
+    from casmm.errors import ConfigError
+
+    settings = CascadeSettings()
+    if args.mode != "cascade":
+        return settings
+    if args.gains not in (None, "paper"):
+        data = json.loads(Path(args.gains).read_text())     # read_gains_file has checked the file
+        if CASCADE_KEY in data:
+            try:
+                settings = CascadeSettings.from_dict(data[CASCADE_KEY], f"gains file {args.gains}: {CASCADE_KEY}")
+            except ConfigError as exc:
+                raise CliError(str(exc).strip().splitlines()[0]) from None
+    if args.cascade_command is not None:
+        settings = replace(settings, command_torque=args.cascade_command)
+    if args.arm_anti_windup is not None:
+        settings = replace(settings, arm_anti_windup=args.arm_anti_windup == "on")
+    if args.half_linear_command:
+        settings = replace(settings, linear_command_scale=0.5)
+    return settings
+
+
 def _run(args) -> int:
     if args.control_rate % 1000:
         raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
     if args.mode != "cascade":
-        reject_inapplicable(args, {"half_linear_command": "--half-linear-command"},
+        reject_inapplicable(args, {"half_linear_command": "--half-linear-command",
+                                   "cascade_command": "--cascade-command", "arm_anti_windup": "--arm-anti-windup"},
                             "in --mode torque (cascade mode only)")
     check_resources(args.duration, args.control_rate)
     try:
@@ -134,14 +182,14 @@ def _run(args) -> int:
     from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
     gains, _ = gains_from_option(args.gains, "robust")
     filter_tau = _filter_tau(args)
+    cascade = cascade_from_options(args)
     scenario = scenario_for_condition(args.condition)
     controller = with_null_space_option(make_controller("robust", gains), args, args.gains, scenario)
     opts = EngineOptions(mode=args.mode, force_measurement=args.force_measurement,
-                         control_substeps=args.control_rate // 1000, seed=args.seed, filter_tau=filter_tau)
+                         control_substeps=args.control_rate // 1000, seed=args.seed, filter_tau=filter_tau,
+                         cascade=cascade)
     if args.noise is not None:
         opts = replace(opts, noise_q=args.noise[0], noise_nu=args.noise[1], noise_force=args.noise[2])
-    if args.half_linear_command:
-        opts = replace(opts, cascade=replace(opts.cascade, linear_command_scale=0.5))
     try:
         res = EngineLoop(controller, scenario, opts).run(args.duration)
     except EngineDiverged as exc:   # a numerical failure: exit status 3 (casmm.cli.EXIT_CODES)

@@ -5,7 +5,11 @@ the velocity of casmm's joint-space model (6) driven by the controller's torque,
 
     nu_cmd += dt * M_j^-1 (B_j tau - C_j nu - N_j + J_jt^T A_a^T lam_meas)     (:func:`model_rate_function`)
 
-at the measured state with the measured force. One control step (:func:`cascade_step`) is then
+at the measured state with the measured force. Which torque ``tau`` is
+(:attr:`CascadeSettings.command_torque`, :data:`COMMAND_TORQUES`): ``"commanded"`` (default) the
+controller's own torque, the model's answer to what the law asks; ``"limited"`` that torque clipped
+at the actuator limits (:func:`rate_torque`), what the motors can give. One control step
+(:func:`cascade_step`) is then
 
 1. :func:`velocity_command` — integrate the model rate, clip the arm part at the joint velocity
    limit;
@@ -14,8 +18,9 @@ at the measured state with the measured force. One control step (:func:`cascade_
 4. :func:`wheel_rates` — wheel-rate targets of the limited command, and the anti-windup reset of
    the wheel command state (what was commanded, unscaled);
 5. :func:`wheel_pid` — wheel velocity PID to wheel torques;
-6. :func:`arm_pid` — the arm command integrated to joint angles, a joint position PID, and
-   :func:`soft_velocity_limit`, ROS's soft limit on the effort;
+6. :func:`arm_pid` — the arm command integrated to joint angles (with
+   :attr:`CascadeSettings.arm_anti_windup`: :func:`clamp_angle_command`), a joint position PID,
+   and :func:`soft_velocity_limit`, ROS's soft limit on the effort;
 
 then the actuator saturation. :class:`CascadeSettings` holds the numbers and their reasons;
 :class:`CascadeState` is what the cascade carries from one step to the next.
@@ -32,11 +37,18 @@ import numpy as np
 
 from casmm.errors import ConfigError
 from casmm.model import model_functions, reduced_functions
+from casmm.modes import check_mode
 from casmm.params import PARAM_NAMES
 
-__all__ = ["CascadeSettings", "CascadeState", "model_rate_function", "initial_cascade_state", "velocity_command",
-           "platform_command", "rate_limit", "wheel_rates", "wheel_pid", "arm_pid", "soft_velocity_limit",
-           "cascade_step", "check_number"]
+__all__ = ["COMMAND_TORQUES", "CASCADE_KEY", "CascadeSettings", "CascadeState", "model_rate_function",
+           "initial_cascade_state", "rate_torque", "clamp_angle_command", "velocity_command", "platform_command",
+           "rate_limit", "wheel_rates", "wheel_pid", "arm_pid", "soft_velocity_limit", "cascade_step",
+           "check_number"]
+
+#: The torque the velocity command's model rate is driven by (:attr:`CascadeSettings.command_torque`).
+COMMAND_TORQUES = ("commanded", "limited")
+#: Key of the cascade settings in a gains file (``{"cascade": {"command_torque": "limited"}}``).
+CASCADE_KEY = "cascade"
 
 
 def check_number(name, v, allow_zero=False) -> None:
@@ -74,6 +86,21 @@ class CascadeSettings:
         limit cycle (docs/engine.md).
     soft_limit_gain : float
         ROS joint_limits_interface ``k_velocity`` (N m s/rad).
+    command_torque : {"commanded", "limited"}
+        The torque that drives the model rate of the velocity command (:func:`rate_torque`):
+        ``"commanded"`` the controller's torque as it is (casmm's original cascade; the engine
+        study's rows); ``"limited"`` that torque clipped at the actuator limits, so that the command
+        integrates only what the motors can give. Measured with the delayed force, ``"limited"``
+        alone does not keep the cascade up with the shipped gains and breaks the engine study's
+        Table 5 row; the arm anti-windup below with ``"commanded"`` runs every case measured
+        (docs/control.md, "The cascade mode").
+    arm_anti_windup : bool
+        Anti-windup of the arm angle command (:func:`clamp_angle_command`): the command is kept
+        within ``torque_limit / Kp`` of the measured angle (beyond it the P term alone saturates
+        the joint, so more command error only winds up) and, where it was clamped, the arm
+        velocity command is reset to the measured rate. Off by default (the engine study's rows
+        are computed without it); measured, it is what lets the delayed-force cascade run
+        (docs/control.md, "The cascade mode").
     """
 
     linear_accel_limit: float = 2.5
@@ -83,8 +110,14 @@ class CascadeSettings:
     wheel_pid: tuple = (8.0, 80.0, 0.0)
     arm_pid: tuple = (100.0, 500.0, 3.0)
     soft_limit_gain: float = 10.0
+    command_torque: str = "commanded"
+    arm_anti_windup: bool = False
 
     def __post_init__(self):
+        check_mode("CascadeSettings.command_torque", self.command_torque, COMMAND_TORQUES)
+        if not isinstance(self.arm_anti_windup, (bool, np.bool_)):
+            raise ConfigError(f"CascadeSettings.arm_anti_windup: expected true or false, got {self.arm_anti_windup!r}")
+        object.__setattr__(self, "arm_anti_windup", bool(self.arm_anti_windup))
         for name in ("linear_accel_limit", "angular_accel_limit", "arm_velocity_limit", "linear_command_scale",
                      "soft_limit_gain"):
             check_number(f"CascadeSettings.{name}", getattr(self, name))
@@ -95,6 +128,38 @@ class CascadeSettings:
             for x in v:
                 check_number(f"CascadeSettings.{name}", x, allow_zero=True)
             object.__setattr__(self, name, v)
+
+    @classmethod
+    def from_dict(cls, data, source: str = CASCADE_KEY) -> CascadeSettings:
+        """Settings from a gains file's ``"cascade"`` object, ``{"command_torque": "commanded" |
+        "limited", "arm_anti_windup": true | false}`` (both optional; absent: the default).
+
+        Only how the command saturates belongs to a gain set (it is part of the plant the gains
+        were tuned for); the low-level loops' numbers are the robot's and stay the defaults.
+
+        Raises
+        ------
+        ConfigError
+            ``data`` not an object, unknown keys, a ``command_torque`` not in
+            :data:`COMMAND_TORQUES` or an ``arm_anti_windup`` that is not a boolean (one line
+            naming ``source`` and the key).
+        """
+        keys = ("command_torque", "arm_anti_windup")
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a JSON object with keys from {list(keys)}, "
+                              f"got {type(data).__name__}")
+        unknown = sorted(set(data) - set(keys))
+        if unknown:
+            raise ConfigError(f"{source}: unknown key(s) {unknown}; expected keys from {list(keys)}")
+        if "command_torque" in data:
+            check_mode(f"{source}.command_torque", data["command_torque"], COMMAND_TORQUES)
+        if "arm_anti_windup" in data and not isinstance(data["arm_anti_windup"], bool):
+            raise ConfigError(f"{source}.arm_anti_windup: expected true or false, got {data['arm_anti_windup']!r}")
+        return cls(**{k: data[k] for k in keys if k in data})
+
+    def to_dict(self) -> dict:
+        """The ``"cascade"`` object of a gains file (what :meth:`from_dict` reads back)."""
+        return {"command_torque": self.command_torque, "arm_anti_windup": self.arm_anti_windup}
 
 
 @dataclass(frozen=True)
@@ -142,6 +207,29 @@ def initial_cascade_state(q0, nu0, r_w: float, l: float) -> CascadeState:
     return CascadeState(nu_cmd=nu_cmd, th_cmd=np.asarray(q0[3:5], dtype=float).copy(), i_wheel=np.zeros(2),
                         i_arm=np.zeros(2), e_wheel=np.zeros(2), v=r_w * (nu_cmd[0] + nu_cmd[1]) / 2,
                         w=r_w * (nu_cmd[1] - nu_cmd[0]) / (2 * l))
+
+
+def rate_torque(settings: CascadeSettings, tau_c, torque_limit) -> np.ndarray:
+    """The torque the model rate of the velocity command is evaluated at.
+
+    ``"commanded"``: ``tau_c`` itself (the same array, so the arithmetic is unchanged);
+    ``"limited"``: ``clip(tau_c, -torque_limit, torque_limit)``, what the actuators deliver.
+    """
+    if settings.command_torque == "limited":
+        return np.clip(tau_c, -torque_limit, torque_limit)
+    return tau_c
+
+
+def clamp_angle_command(th_cmd, rate_cmd, angle, rate, band) -> tuple[np.ndarray, np.ndarray]:
+    """Anti-windup of the arm angle command: ``(th_cmd', rate_cmd')``.
+
+    ``th_cmd`` clipped to ``angle +- band`` (``band = torque_limit / Kp``: a larger angle error
+    saturates the joint through the P term alone), and ``rate_cmd`` replaced by the measured
+    ``rate`` where the angle command was clipped (back-calculation: the command follows what the
+    joint does, as the wheel command follows what the rate limiter passed). New arrays.
+    """
+    clipped = np.clip(th_cmd, angle - band, angle + band)
+    return clipped, np.where(clipped != th_cmd, rate, rate_cmd)
 
 
 def velocity_command(nu_cmd, nudot, dt: float, arm_limit: float) -> np.ndarray:
@@ -201,7 +289,8 @@ def cascade_step(settings: CascadeSettings, state: CascadeState, q, nu, nudot, d
     q, nu : ndarray (5,), (4,)
         Measured configuration and joint velocities.
     nudot : ndarray (4,)
-        The model rate (:func:`model_rate_function`) under the controller's torque.
+        The model rate (:func:`model_rate_function`) under :func:`rate_torque` of the controller's
+        torque.
     dt : float
         Control period (s).
     r_w, l : float
@@ -219,6 +308,9 @@ def cascade_step(settings: CascadeSettings, state: CascadeState, q, nu, nudot, d
     ncmd[0:2] = wheel_rates(vl / s.linear_command_scale, wl, r_w, l)    # anti-windup (back-calculation)
     tau_w, iw, ew = wheel_pid(s.wheel_pid, target, nu[0:2], state.i_wheel, state.e_wheel, dt)
     thc = state.th_cmd + dt * ncmd[2:]
+    if s.arm_anti_windup and s.arm_pid[0] > 0:       # Kp = 0: no P term to saturate, nothing to clamp
+        band = np.asarray(torque_limit, dtype=float)[2:] / s.arm_pid[0]
+        thc, ncmd[2:] = clamp_angle_command(thc, ncmd[2:], q[3:5], nu[2:], band)
     tau_a, ia = arm_pid(s.arm_pid, thc, q[3:5], ncmd[2:], nu[2:], state.i_arm, dt)
     tau_a = soft_velocity_limit(tau_a, nu[2:], vmax, s.soft_limit_gain)
     tau = np.clip(np.r_[tau_w, tau_a], -torque_limit, torque_limit)

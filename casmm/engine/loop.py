@@ -51,7 +51,7 @@ import numpy as np
 from casmm.control.base import Controller
 from casmm.control.function import check_scenario, controller_function
 from casmm.engine.cascade import (CascadeSettings, CascadeState, cascade_step, check_number, initial_cascade_state,
-                                  model_rate_function)
+                                  model_rate_function, rate_torque)
 from casmm.engine.checks import Probe, require_mujoco, set_state
 from casmm.engine.force_loop import AffineInForce, solve_force_loop
 from casmm.engine.result import ENGINE_METRIC_KEYS, ENGINE_SIGNALS, EngineResult, dense, inverse_dynamics_function
@@ -173,6 +173,9 @@ class EngineOptions:
         if self.filter_tau is not None:    # (None: the record as before)
             out["filter_tau"] = self.filter_tau
         out["cascade"] = self.cascade.__dict__.copy() if self.mode == "cascade" else None
+        for name, default in (("command_torque", "commanded"), ("arm_anti_windup", False)):
+            if out["cascade"] and out["cascade"][name] == default:    # the default: the record as before
+                del out["cascade"][name]
         out["scene"] = dict(self.scene)
         return out
 
@@ -518,7 +521,8 @@ class EngineLoop:
         tau_c, xc_dot = split.at(lam)
         if self.options.mode == "torque":
             return Actuation(np.clip(tau_c, -run.lim, run.lim), tau_c, xc_dot, None)
-        nudot = run.rate(meas.q_meas, meas.nu_meas, tau_c, lam, run.p_nom)[0]
+        tau_r = rate_torque(self.options.cascade, tau_c, run.lim)    # commanded or clipped (command_torque)
+        nudot = run.rate(meas.q_meas, meas.nu_meas, tau_r, lam, run.p_nom)[0]
         P = self.params
         tau, nxt = cascade_step(self.options.cascade, run.cascade, meas.q_meas, meas.nu_meas, nudot,
                                 self.dt_control, P.r_w, P.l, run.lim)
