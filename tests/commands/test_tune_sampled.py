@@ -56,3 +56,13 @@ def test_bad_sampled_input_is_one_line(tmp_path, capsys):
         assert msg in err and err.count("\n") == 1, err
     assert main(["tune", "--out", out, "--scenarios", "ship-train", "--quiet"]) == 2
     assert "--scenarios: does not apply to --loop continuous" in capsys.readouterr().err
+
+
+def test_a_bare_gains_file_may_carry_a_cascade_section(tmp_path):
+    """The engine's "cascade" section (casmm.engine.cascade.CASCADE_KEY) is not a gain: a bare file
+    (gains at the top level) with it still loads, and the section is left to the engine to read."""
+    from casmm.engine.cascade import CASCADE_KEY, CascadeSettings
+
+    doc = {**Gains.paper().to_dict(), CASCADE_KEY: CascadeSettings(arm_anti_windup=True).to_dict()}
+    (tmp_path / "bare.json").write_text(json.dumps(doc))
+    assert Gains.from_file(tmp_path / "bare.json") == Gains.paper()

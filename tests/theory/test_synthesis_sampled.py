@@ -20,7 +20,7 @@ from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory.synthesis.problem import SEARCH_METRICS
 from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SAMPLED_ENTRY_NAMES, SampledProblem,
                                             SampledSetup, aggregate, design_of, sampled_objective, theta_of,
-                                            tune_sampled)
+                                            tune_nelder_mead, tune_sampled)
 
 SHORT = replace(Scenario.paper(2), trajectory=PaperTrajectory(T1=0.05, T2=0.15, T3=0.2))
 
@@ -136,3 +136,15 @@ def test_tune_sampled_improves_on_its_start_within_budget():
     assert b.wall_s <= g.wall_s + 2.0 and b.provenance["n_evaluations"] >= 1
     assert set(g.provenance) >= {"filter_tau", "aggregate", "problem", "rejected_iterates"}
     assert list(dict(pr.setup.weights)) == list(SEARCH_METRICS)
+
+
+def test_tune_nelder_mead_is_deterministic_and_improves():
+    """The fixed-budget search stops at its evaluation count (not a wall time), so two runs give the
+    same gains bit for bit; it improves on its start and rejects a bad budget by name."""
+    pr = _problem(n=400)
+    a = tune_nelder_mead(pr, max_evaluations=30, margin=False)
+    b = tune_nelder_mead(pr, max_evaluations=30, margin=False)
+    assert a.provenance["n_evaluations"] == 30 and a.gains == b.gains and a.objective == b.objective
+    assert a.objective < pr.robust_value(HAND_GAINS, HAND_FILTER_TAU)["J"]
+    with pytest.raises(ConfigError, match="max_evaluations"):
+        tune_nelder_mead(pr, max_evaluations=1)
