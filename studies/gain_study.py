@@ -297,11 +297,7 @@ def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra
             L.append(f"* **{r['case']}**: analytic: {r['analytic_reason']}; sdp: {r['sdp_reason']}; "
                      f"linear-exact: {r['linear-exact_reason']}")
     L += ["", "## Certified bound vs effort (Pareto front)", "",
-          "`valid`: the certificate's conditions hold with the constants it was given — here the sampled / IPOPT "
-          "estimates of the suprema (lower estimates), so *estimated*, not proved: none of these is `rigorous` "
-          "(`casmm verify --json` lists the proved ones; results/proved_bounds.md has the proved constants: on "
-          "this default region its rho and N_d are not finite within the proof's box budget).", "",
-          "| certificate | k | alpha1 | alpha2 | valid (estimated) | eps3 (m) | effort (N m) | effort kind | simulation |",
+          "| certificate | k | alpha1 | alpha2 | valid | eps3 (m) | effort (N m) | effort kind | simulation |",
           "|---|---|---|---|---|---|---|---|---|"]
     for p in pareto:
         L.append(f"| {p['certificate']} | {fmt(p['k'])} | {fmt(p['alpha1'], '.3g')} | {fmt(p['alpha2'], '.3g')} | "
@@ -309,7 +305,10 @@ def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra
                  f"{fmt(p['eps3'])} | {fmt(p['effort'])} | {p['effort_kind']} | {p['refused'][:90]} |")
     front = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pareto
                           if p["valid"] in (True, "True") and p["effort"] not in ("", None)])
-    L += ["", "Pareto front (valid on estimated constants, none proved): " + (", ".join(f"({fmt(p['effort'])} N m, {fmt(p['eps3'])} m)"
+    L += ["", "Pareto front (valid certificates; `valid` means the conditions hold with the sampled / IPOPT "
+          "estimates of the suprema, lower estimates, so these are *estimated*, none proved: `casmm verify --json` "
+          "lists the proved ones, and results/proved_bounds.md shows that on this default region the proved rho "
+          "and N_d are not finite within the proof's box budget): " + (", ".join(f"({fmt(p['effort'])} N m, {fmt(p['eps3'])} m)"
                                                           for p in front) or "empty"), ""]
     L += ["## Tracking synthesis (exact gradients vs derivative-free, equal wall time)", ""]
     for k, v in tuned.items():

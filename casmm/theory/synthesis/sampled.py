@@ -462,6 +462,16 @@ def _box(th0, span):
     return lo, np.maximum(hi, lo)
 
 
+def _start(x0, filter_tau0, span):
+    """``(x0, tau_f0, theta_start, lo, hi)``: the start (default the hand gains and filter) clipped
+    into the search box ``[x0 / span, x0 * span]`` within :data:`SAMPLED_BOUNDS`."""
+    x0 = x0 or HAND_GAINS
+    tf0 = HAND_FILTER_TAU if filter_tau0 is None else float(filter_tau0)
+    th0 = theta_of(x0, tf0)
+    lo, hi = _box(th0, span)
+    return x0, tf0, np.clip(th0, lo, hi), lo, hi
+
+
 def _accept_best(problem, candidates, margin, say, limit=6):
     """The best candidate ``(J, x)`` that passes :meth:`SampledProblem.evaluate` (tried best first,
     at most ``limit``): ``(J, x, evaluation, refused list)``, or None when none passes."""
@@ -508,11 +518,7 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     if max_peak_ratio is not None:
         method = "slsqp"
     say = progress or (lambda msg: None)
-    x0 = x0 or HAND_GAINS
-    tf0 = HAND_FILTER_TAU if filter_tau0 is None else float(filter_tau0)
-    th0 = theta_of(x0, tf0)
-    lo, hi = _box(th0, span)
-    th_start = np.clip(th0, lo, hi)
+    x0, tf0, th_start, lo, hi = _start(x0, filter_tau0, span)
     say(f"sampled objective: {len(problem.scenarios)} scenarios, backend {problem.setup.backend} "
         "(building and compiling the objective and its gradient)")
     tic = time.perf_counter()
@@ -618,11 +624,7 @@ def tune_nelder_mead(problem: SampledProblem, x0: Gains | None = None, filter_ta
     if span is not None and not span > 1:
         raise ConfigError(f"span: expected a factor > 1 or None, got {span!r}")
     say = progress or (lambda msg: None)
-    x0 = x0 or HAND_GAINS
-    tf0 = HAND_FILTER_TAU if filter_tau0 is None else float(filter_tau0)
-    th0 = theta_of(x0, tf0)
-    lo, hi = _box(th0, span)
-    th_start = np.clip(th0, lo, hi)
+    x0, tf0, th_start, lo, hi = _start(x0, filter_tau0, span)
     problem.per_scenario(th_start, gradient=False)
     say(f"derivative-free search (Nelder-Mead, {max_evaluations} evaluations)")
     return _nelder_mead(problem, th_start, lo, hi, math.inf, seed, None, margin, x0, tf0, say,
