@@ -126,7 +126,7 @@ def _run_sampled(args) -> int:
     if args.plant != "task" or args.substeps != 1:
         raise CliError("--plant/--substeps: do not apply to --loop sampled (the task plant; sub-steps follow the wall)")
     if args.method == "ipopt":
-        raise CliError("--method ipopt: does not apply to --loop sampled (lbfgsb or slsqp)")
+        raise CliError("--method ipopt: does not apply to --loop sampled (descent, lbfgsb or slsqp)")
     weights = parse_weights(args.weights)
     out_path = _out_file(args.out)
     train = _scenario_set(args.scenarios or "ship-train", args.rate, args.delay, "--scenarios", args.surface)
@@ -152,7 +152,7 @@ def _run_sampled(args) -> int:
                             baseline=not args.no_baseline, seed=args.seed,
                             span=(args.span if args.span else None) if args.span is not None else 30.0,
                             max_peak_ratio=args.max_peak_ratio, margin=not args.no_margin,
-                            method=args.method or "lbfgsb", progress=progress)
+                            method=args.method or "descent", progress=progress)
     except ConfigError as exc:
         raise CliError(str(exc).splitlines()[0]) from None
     best = runs["gradient"]
@@ -227,8 +227,8 @@ def _run(args) -> int:
     if args.loop == "sampled":
         return _run_sampled(args)
     reject_inapplicable(args, SAMPLED_ONLY, "to --loop continuous (sampled only)")
-    if args.method == "lbfgsb":
-        raise CliError("--method lbfgsb: --loop sampled only (the continuous search: slsqp or ipopt)")
+    if args.method in ("lbfgsb", "descent"):
+        raise CliError(f"--method {args.method}: --loop sampled only (the continuous search: slsqp or ipopt)")
     if args.start is None:
         args.start = "paper"
     if args.objective == "bound":
@@ -321,9 +321,10 @@ def add_parser(sub) -> None:
                         "K_lambda = 1.1, tau_f = 20 ms)")
     p.add_argument("--weights", default=None, help="tracking: JSON weights (>= 0) of rmse_x, rmse_y, rmse_z, "
                                                    "rmse_f, tv, tec (default 1 each)")
-    p.add_argument("--method", default=None, choices=["slsqp", "ipopt", "lbfgsb"],
-                   help="tracking: the optimiser (default slsqp; --loop sampled: lbfgsb, or slsqp with the worst "
-                        "case in epigraph form)")
+    p.add_argument("--method", default=None, choices=["slsqp", "ipopt", "lbfgsb", "descent"],
+                   help="tracking: the optimiser (default slsqp; --loop sampled: descent, normalised steepest descent "
+                        "with rough scenarios by value only (default), lbfgsb, or slsqp with the worst case in "
+                        "epigraph form)")
     p.add_argument("--time-limit", type=real(0, MAX_TIME_LIMIT_S, unit="seconds"), default=300.0,
                    help="seconds (gradient run; the baseline gets the same; at most a day)")
     p.add_argument("--max-iter", type=whole(1, 10_000), default=None, help="tracking: optimiser iterations (default 20)")

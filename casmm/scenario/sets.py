@@ -314,12 +314,16 @@ def _ship(name, seeds, walls, nominal):
     m += [S(condition=c, draw=s) for c in (1, 2) for s in seeds[:2]]
     m += [S(condition=2, draw=seeds[2], delay=2)]
     m += [S(condition=1, draw=seeds[3], contact="compliant", wall_stiffness=k) for k in walls]
+    if nominal:     # the nominal robot on the stiffest wall: the embedded study's chatter check (section 4)
+        m += [S(condition=1, contact="compliant", wall_stiffness=max(walls))]
     m += [S(condition=1, draw=seeds[4], surface="tilted"), S(condition=2, draw=seeds[5], surface="cylinder")]
     return ScenarioSet(name, tuple(m))
 
 
 #: The shipping sets: train on the nominal robot, one family of draws and the stiffest wall (1e7 N/m:
-#: a first version trained on 1e4 and 1e6 only chattered on the unseen 1e7 wall); validate on
+#: a first version trained on 1e4 and 1e6 only chattered on the unseen 1e7 wall; the nominal robot is
+#: on it too since a set tuned with only a drawn robot there chattered, 0.15 N rms, on the nominal
+#: one, the embedded study's 1e7 N/m case); validate on
 #: disjoint seeds and the other stiffnesses (no scenario in both; tests/scenario/test_sets.py checks it).
 SET_PRESETS = {
     "ship-train": lambda: _ship("ship-train", (1, 2, 3, 4, 5, 6), (1e4, 1e7), True),

@@ -7,7 +7,6 @@ force loop, K_lambda and the filter's tau_f all enter within 200 samples.
 import math
 from dataclasses import replace
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -19,8 +18,8 @@ from casmm.scenario import PaperTrajectory, Scenario
 from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory.synthesis.problem import SEARCH_METRICS
 from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SAMPLED_ENTRY_NAMES, SampledProblem,
-                                            SampledSetup, aggregate, design_of, sampled_objective, theta_of,
-                                            tune_nelder_mead, tune_sampled)
+                                            SampledSetup, aggregate, design_of, reverse_mode_objective,
+                                            sampled_objective, theta_of, tune_nelder_mead, tune_sampled)
 
 SHORT = replace(Scenario.paper(2), trajectory=PaperTrajectory(T1=0.05, T2=0.15, T3=0.2))
 
@@ -59,15 +58,12 @@ def test_sampled_objective_gradient_equals_reverse_mode(limits):
     gradient's scale is ~1e4 eps for sums over 200 samples (measured ~3e-15 over 2,000)."""
     lp = SampledLoop(RobustController(), SHORT, delay=1, filter_tau=0.02, limits=limits,
                      force_noise=True, filter_input=True)
-    fv = sampled_objective(lp, gradient=False)
-    syms = [ca.MX.sym(fv.name_in(i), fv.sparsity_in(i)) for i in range(fv.n_in())]
-    J, _, sp = fv(*syms)
-    rev = ca.Function("rev", syms, [J, ca.gradient(J, syms[0]), sp, ca.gradient(sp, syms[0])])
+    rev = reverse_mode_objective(lp)
     inp = lp.inputs(n_steps=lp.n_steps, noise_std=0.05, seed=3)
     args = [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :],
             np.array([0.01, 0.01, 0.01, 0.1, 50.0, 5.0])]
     th = theta_of(HAND_GAINS, HAND_FILTER_TAU) + 0.1 * np.cos(np.arange(11))
-    want = [np.asarray(v).ravel() for v in rev(th, *args)]
+    want = [np.asarray(v).ravel() for i, v in enumerate(rev(th, *args)) if i != 2]
     both = sampled_objective(lp)(th, *args)
     only_j = sampled_objective(lp, peak_gradient=False)(th, *args)
     assert float(both[0]) == want[0][0] == float(only_j[0])     # the value is the same expression
@@ -148,3 +144,82 @@ def test_tune_nelder_mead_is_deterministic_and_improves():
     assert a.objective < pr.robust_value(HAND_GAINS, HAND_FILTER_TAU)["J"]
     with pytest.raises(ConfigError, match="max_evaluations"):
         tune_nelder_mead(pr, max_evaluations=1)
+
+
+def test_descent_leaves_a_rough_scenarios_gradient_out():
+    """Two smooth quadratic scenarios and one whose 'gradient' is 1e4 times larger and points the
+    wrong way (as the 1e7 N/m wall's does at the scale of a step): the descent ignores that gradient
+    (it names the scenario rough), still lowers the worst case through the line search on the
+    value, and stops by itself."""
+    from types import SimpleNamespace
+
+    from casmm.theory.synthesis.sampled import _descent
+    from casmm.theory.synthesis.tracking import TimeBudget
+
+    c = np.array([[0.5, -0.2], [0.3, 0.4], [0.4, 0.1]])
+
+    def vals(x):
+        return np.sum((x[None, :] - c) ** 2, axis=1)
+
+    def parts(x):
+        G = 2 * (x[None, :] - c)
+        G[2] = -1e4 * G[2]            # the rough scenario: a huge, misleading derivative
+        return vals(x), G, 0.0, None
+
+    pr = SimpleNamespace(scenarios=[SimpleNamespace(name=n) for n in ("a", "b", "rough")], how="lse",
+                         temperature=0.05, alpha=0.75)
+
+    def value(x):
+        return aggregate(vals(x), np.zeros((3, 1)), "lse", 0.05, 0.75)[0]
+
+    seen = []
+    x0 = np.zeros(2)
+    x, msg, extra = _descent(pr, parts, value, x0, value(x0), np.full(2, -5.0), np.full(2, 5.0), 50,
+                             TimeBudget(60), seen.append, chatter=False)
+    assert extra["rough_scenarios"] == ["rough"] and seen and value(x) < value(x0) - 0.1
+    assert "no decrease" in msg and all(value(a) > value(b) for a, b in zip(seen, seen[1:]))
+
+
+def test_a_chattering_force_loop_is_refused():
+    """The embedded study's stability criterion in the acceptance check: the hand gains with
+    K_lambda = 3.5 on the 1e7 N/m wall do not diverge or saturate, but their loaded-contact force
+    chatters (0.19 N rms against CHATTER_TOL = 0.05); K_lambda = 2.5 does not (8e-4 N)."""
+    member = next(m for m in ScenarioSet.preset("ship-train") if m.contact == "compliant"
+                  and m.wall_stiffness == 1e7)
+    pr = SampledProblem(ScenarioSet("kw1e7", (member,)))
+    calm = pr.evaluate(replace(HAND_GAINS, K_lambda=(2.5,)), HAND_FILTER_TAU, margin=False)
+    loud = pr.evaluate(replace(HAND_GAINS, K_lambda=(3.5,)), HAND_FILTER_TAU, margin=False)
+    assert calm["refused"] == ""
+    assert loud["refused"].startswith(f"chatters on {member.name}") and loud["per_scenario"][member.name][
+        "diverged_at"] is None
+
+
+def test_descent_does_not_step_into_chatter():
+    """Scenarios that pull K_lambda up (lower value at higher K_lambda, as the stiff wall's chatter
+    does) and a chatter check that refuses K_lambda > 1.6: the line search never accepts such a step,
+    while without the check the same descent goes past it."""
+    from types import SimpleNamespace
+
+    from casmm.theory.synthesis.sampled import _descent
+    from casmm.theory.synthesis.tracking import TimeBudget
+
+    x0 = theta_of(HAND_GAINS, HAND_FILTER_TAU)
+    c = np.tile(x0, (2, 1))
+    c[:, 9] += 1.5                                  # the optimum at K_lambda = 1.1 e^1.5 = 4.9
+
+    def vals(x):
+        return np.sum((x[None, :] - c) ** 2, axis=1)
+
+    def parts(x):
+        return vals(x), 2 * (x[None, :] - c), 0.0, None
+
+    def value(x):
+        return aggregate(vals(x), np.zeros((2, 1)), "lse", 0.05, 0.75)[0]
+
+    pr = SimpleNamespace(scenarios=[SimpleNamespace(name=n) for n in "ab"], how="lse", temperature=0.05, alpha=0.75,
+                         chatter_refusal=lambda g, tf: "chatters" if g.K_lambda[0] > 1.6 else "")
+    lo, hi = x0 - 3, x0 + 3
+    runs = {flag: _descent(pr, parts, value, x0, value(x0), lo, hi, 30, TimeBudget(60), lambda x: None,
+                           chatter=flag)[0] for flag in (True, False)}
+    assert design_of(runs[True])[0].K_lambda[0] <= 1.6 < design_of(runs[False])[0].K_lambda[0]
+    assert value(runs[True]) < value(x0)

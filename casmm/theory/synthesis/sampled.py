@@ -23,7 +23,8 @@ it; with the limits on, a joint at its limit on > 5 % of the samples after 1 s i
 the stability margin is the K_lambda gain margin x2 verified by simulation; peak torque is within the
 limits by construction, ``max_peak_ratio`` optionally bounds the commanded torque.
 
-:func:`tune_sampled` runs L-BFGS-B (default) or SLSQP (the worst case in epigraph form) with the
+:func:`tune_sampled` runs normalised steepest descent (default; rough scenarios by value only),
+L-BFGS-B or SLSQP (the worst case in epigraph form) with the
 exact gradients and, as the baseline, Nelder-Mead on the same objective's value (a value-only
 Function, no gradient cost) stopped at the gradient run's wall time
 (:class:`~casmm.theory.synthesis.tracking.TimeBudget`).
@@ -49,12 +50,12 @@ from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory._json import jsonable
-from casmm.theory.sampled_data import wall_damping
+from casmm.theory.sampled_data import CHATTER_TOL, force_loop_summary, wall_damping
 from casmm.theory.synthesis.problem import SEARCH_METRICS, TuneResult, gains_from_vector
 from casmm.theory.synthesis.tracking import TimeBudget, gain_entry_names, smooth_peak, tracking_metrics
 
 __all__ = ["SAMPLED_ENTRY_NAMES", "SAMPLED_BOUNDS", "HAND_GAINS", "HAND_FILTER_TAU", "SampledSetup",
-           "SampledProblem", "sampled_objective", "tune_sampled", "tune_nelder_mead", "theta_of", "design_of",
+           "SampledProblem", "sampled_objective", "reverse_mode_objective", "tune_sampled", "tune_nelder_mead", "theta_of", "design_of",
            "AGGREGATES"]
 
 #: The searched entries: the robust gain vector (GAIN_LAYOUT order) and the filter time constant.
@@ -65,6 +66,14 @@ SAMPLED_BOUNDS = {"k": (1.0, 2e3), "alpha1": (1e-3, 100.0), "alpha2": (1e-3, 1e3
 #: The embedded study's hand-derived shipping gains (studies/embedded_study.py SHIP_K3, K_lambda) and filter.
 HAND_GAINS = replace(Gains.paper(), k=(Gains.paper().k[0], Gains.paper().k[1], 200.0), K_lambda=(1.1,))
 HAND_FILTER_TAU = 0.020
+#: Searches of :func:`tune_sampled` (``descent``: :func:`_descent`).
+SAMPLED_METHODS = ("descent", "lbfgsb", "slsqp")
+#: A scenario whose exact gradient norm exceeds this multiple of the set's median is rough (:func:`_descent`).
+ROUGH_GRADIENT_FACTOR = 20.0
+#: Descent steps in log-gain units along the infinity-normalised direction: the first (0.3, x1.35 on
+#: the most-changed gain: the scale at which the set's objective has structure, Nelder-Mead's simplex
+#: step too), the largest and the smallest tried.
+DESCENT_STEP0, DESCENT_MAX_STEP, DESCENT_MIN_STEP = 0.3, 1.0, 1e-3
 #: Robust aggregates over the scenarios.
 AGGREGATES = ("lse", "cvar", "mean")
 #: After SATURATION_GRACE_S (the initial 0.15 m error saturates the wheels at any useful gain) a joint
@@ -229,6 +238,17 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
                        ["J", "dJ", "metrics", "speak", "dspeak"])
 
 
+def reverse_mode_objective(loop: SampledLoop, weights: dict | None = None, n_steps: int | None = None) -> ca.Function:
+    """:func:`sampled_objective`'s outputs with the gradients by CasADi's reverse mode through the
+    horizon's mapaccum instead of the discrete adjoint: the baseline the adjoint is tested
+    (tests/theory/test_synthesis_sampled.py) and benchmarked (``make bench``) against."""
+    fv = sampled_objective(loop, weights, n_steps, gradient=False)
+    syms = [ca.MX.sym(fv.name_in(i), fv.sparsity_in(i)) for i in range(fv.n_in())]
+    J, mv, sp = fv(*syms)
+    return ca.Function("sampled_objective_reverse", syms, [J, ca.gradient(J, syms[0]), mv, sp, ca.gradient(sp, syms[0])],
+                       fv.name_in(), ["J", "dJ", "metrics", "speak", "dspeak"])
+
+
 def _objective_terms(loop, Y, tau_cmd, ref, w, N, smooth, temperature):
     """``(J, metrics, speak)`` of a horizon's outputs ``Y`` (LOOP_OUTPUTS rows) and commanded torque."""
     o = {name: Y[off:off + size, :] for name, (off, size) in offsets(LOOP_OUTPUTS).items()}
@@ -390,7 +410,7 @@ class SampledProblem:
         at = np.any(np.abs(res.data["tau"][k0:]) >= lim.tau_lim * (1 - 1e-12), axis=1)
         return (float(at.mean()) if at.size else 0.0), (k0 + int(np.argmax(at)) if at.any() else None)
 
-    def _failure(self, member, res) -> str:
+    def _failure(self, member, res, chatter: bool = True) -> str:
         k = res.provenance["diverged_at"]
         if k is not None:
             return f"diverged on {member.name} at t = {k * member.dt:.3f} s"
@@ -398,6 +418,23 @@ class SampledProblem:
         if frac > SATURATION_REFUSE:
             return (f"saturated on {member.name}: a joint at its torque limit on {100 * frac:.0f} % of the samples "
                     f"after {SATURATION_GRACE_S:g} s (from t = {first * member.dt:.3f} s; a limit cycle)")
+        c = force_loop_summary(res)["chatter"] if chatter else None
+        if c is not None and c >= CHATTER_TOL:
+            # the embedded study's stability criterion: a force loop that chatters in loaded contact is at
+            # its limit even though nothing diverges (and a chattering run can score a *lower* objective)
+            return (f"chatters on {member.name}: loaded-contact force chatter {c:.3g} N rms >= {CHATTER_TOL:g} "
+                    "(casmm.theory.sampled_data.CHATTER_TOL)")
+        return ""
+
+    def chatter_refusal(self, gains: Gains, filter_tau: float) -> str:
+        """The first compliant-wall member on which ``gains`` chatter (:meth:`_failure`'s message), else
+        "": the check the descent's line search makes before it accepts a step (one simulation of
+        each compliant member; rigid walls do not chatter at these gains)."""
+        for m in self.scenarios:
+            if m.contact != "scheduled":
+                why = self._failure(m, self.simulate(m, gains, filter_tau))
+                if why.startswith("chatters"):
+                    return why
         return ""
 
     def evaluate(self, gains: Gains, filter_tau: float, margin: bool = True, scenarios=None) -> dict:
@@ -405,7 +442,9 @@ class SampledProblem:
 
         ``refused`` names the first failure, else "": divergence, or a joint at its limit on more than
         :data:`SATURATION_REFUSE` of the samples after the initial transient (the saturated loop's
-        divergence), with the gains or, with ``margin``, with ``2 K_lambda``.
+        divergence), or loaded-contact force chatter of :data:`~casmm.theory.sampled_data.CHATTER_TOL`
+        or more (the embedded study's stability criterion), with the gains; or, with ``margin``,
+        divergence or a limit cycle with ``2 K_lambda``.
         """
         out = {"per_scenario": {}, "refused": ""}
         members = list(scenarios or self.scenarios)
@@ -423,7 +462,8 @@ class SampledProblem:
                 row["tv_tau"] = [met["tv_tauL"], met["tv_tauR"], met["tv_tau1"], met["tv_tau2"]]
             if margin and not why:
                 g2 = replace(gains, K_lambda=(2 * gains.K_lambda[0],))
-                why2 = self._failure(m, self.simulate(m, g2, filter_tau))
+                # the margin asks for no divergence or limit cycle at 2 K_lambda, not for chatter-free contact
+                why2 = self._failure(m, self.simulate(m, g2, filter_tau), chatter=False)
                 row["margin_x2_ok"] = not why2
                 if why2 and not out["refused"]:
                     out["refused"] = f"K_lambda gain margin < 2: with 2 K_lambda, {why2}"
@@ -472,6 +512,61 @@ def _start(x0, filter_tau0, span):
     return x0, tf0, np.clip(th0, lo, hi), lo, hi
 
 
+def _descent(problem, parts, value, th_start, J0, lo, hi, max_iter, budget, callback, chatter: bool = True):
+    """Normalised steepest descent on the robust value with a backtracking line search on the value.
+
+    Direction: minus the aggregate's gradient over the scenarios whose exact gradient is
+    informative, scaled to an infinity norm of 1 (the step is then the largest log-gain change). A
+    scenario whose gradient norm exceeds :data:`ROUGH_GRADIENT_FACTOR` times the set's median is
+    *rough*: its objective varies at every scale (the 1e7 N/m wall: central differences of -0.4 to
+    126 at h = 0.1 to 1e-5 against an exact 489), so its exact derivative describes it only below any
+    useful step; it enters by its value, through the line search, not by its gradient. Step: from
+    the last accepted one doubled (at most :data:`DESCENT_MAX_STEP`), halved until the robust value
+    decreases without chatter on a compliant wall (:meth:`SampledProblem.chatter_refusal`, with
+    ``chatter``), down to :data:`DESCENT_MIN_STEP`; if that fails, once more along the full gradient;
+    then stop (tried and not kept: the informative scenarios' mean gradient as a third direction —
+    on ``ship-train`` no step along it decreases the value either where the search stops). Every accepted iterate goes through ``callback`` (history, candidates, the budget).
+    Returns ``(x_end, message, provenance extras)``.
+    """
+    x, F, step = th_start.copy(), J0, DESCENT_STEP0
+    rough_seen, n_values, message = set(), 0, f"{max_iter} iterations"
+    names = [m.name for m in problem.scenarios]
+    for _ in range(max_iter):
+        v, G, _, _ = parts(x)
+        norms = np.linalg.norm(G, axis=1)
+        rough = norms > ROUGH_GRADIENT_FACTOR * max(float(np.median(norms)), 1e-300)
+        rough_seen.update(names[i] for i in np.flatnonzero(rough))
+        G_inf = G.copy()
+        G_inf[rough] = 0.0
+        dirs = [aggregate(v, G_inf, problem.how, problem.temperature, problem.alpha)[1]]
+        if rough.any():
+            dirs.append(aggregate(v, G, problem.how, problem.temperature, problem.alpha)[1])
+        accepted = False
+        for g in dirs:
+            if not np.any(g):
+                continue
+            d, s = -g / np.abs(g).max(), step
+            while s >= DESCENT_MIN_STEP and not budget.spent():
+                xn = np.clip(x + s * d, lo, hi)
+                Fn = value(xn)
+                n_values += 1
+                # a lower value that chatters on a compliant wall is not progress (the metrics do not
+                # see chatter, so the value alone walks into it): shorten the step as for an increase
+                if Fn < F and not (chatter and problem.chatter_refusal(*design_of(xn))):
+                    x, F, step, accepted = xn, Fn, min(2.0 * s, DESCENT_MAX_STEP), True
+                    break
+                s /= 2.0
+            if accepted:
+                break
+        if not accepted:
+            message = ("wall-time limit" if budget.spent() else
+                       f"no decrease along the informative or the full gradient at steps >= {DESCENT_MIN_STEP:g}")
+            break
+        callback(x)
+    return x, message, {"rough_scenarios": sorted(rough_seen), "line_search_values": n_values,
+                        "rough_gradient_factor": ROUGH_GRADIENT_FACTOR, "step0": DESCENT_STEP0}
+
+
 def _accept_best(problem, candidates, margin, say, limit=6):
     """The best candidate ``(J, x)`` that passes :meth:`SampledProblem.evaluate` (tried best first,
     at most ``limit``): ``(J, x, evaluation, refused list)``, or None when none passes."""
@@ -488,10 +583,15 @@ def _accept_best(problem, candidates, margin, say, limit=6):
 def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: float | None = None,
                  time_limit: float = 120.0, max_iter: int = 30, baseline: bool = True, seed: int = 0,
                  span: float | None = 30.0, max_peak_ratio: float | None = None, margin: bool = True,
-                 method: str = "lbfgsb", progress=None) -> dict:
+                 method: str = "descent", progress=None) -> dict:
     """Exact-gradient search on the robust sampled objective, and Nelder-Mead at equal wall time.
 
-    ``method="lbfgsb"`` (default): L-BFGS-B on the aggregate (log-sum-exp smooth max by default)
+    ``method="descent"`` (default, :func:`_descent`): normalised steepest descent with a
+    backtracking line search on the robust value, the gradients of *rough* scenarios (norm > 20x
+    the set's median) left out of the direction — they enter by value. On ``ship-train`` it reaches
+    5.770 in 27 s where Nelder-Mead at the same time reaches 5.852 (5.771 after 300 evaluations,
+    123 s) and L-BFGS-B stalls at 5.95 after 83 s (docs/control.md, "Rough scenarios").
+    ``method="lbfgsb"``: L-BFGS-B on the aggregate (log-sum-exp smooth max by default)
     with its exact gradient; its Wolfe line search makes every iterate an improvement, which the
     kinks of the simulated loop (saturation, the worst scenario changing) otherwise defeat.
     ``method="slsqp"``: SLSQP, the worst case in epigraph form (``min t`` s.t. ``J_s <= t``, exact
@@ -513,8 +613,8 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     """
     if span is not None and not span > 1:
         raise ConfigError(f"span: expected a factor > 1 or None, got {span!r}")
-    if method not in ("lbfgsb", "slsqp"):
-        raise ConfigError(f"method: expected lbfgsb or slsqp, got {method!r}")
+    if method not in SAMPLED_METHODS:
+        raise ConfigError(f"method: expected one of {list(SAMPLED_METHODS)}, got {method!r}")
     if max_peak_ratio is not None:
         method = "slsqp"
     say = progress or (lambda msg: None)
@@ -559,7 +659,18 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
     say(f"gradient search ({method}, exact gradients by the sampled loop's discrete adjoint"
         + (", worst case in epigraph form)" if epigraph else ")"))
     bounds = list(zip(lo, hi))
-    if method == "lbfgsb":
+    extra = {}
+    if method == "descent":
+        def value(x):
+            return aggregate(problem.parts(x, gradient=False)[0], np.zeros((len(problem.scenarios), 1)), problem.how,
+                             problem.temperature, problem.alpha)[0]
+
+        try:
+            x_end, message, extra = _descent(problem, parts, value, th_start, J0, lo, hi, max_iter, budget, callback)
+        except StopIteration:
+            x_end, message = candidates[-1][1], "wall-time limit"
+        res = type("Res", (), {"message": message})
+    elif method == "lbfgsb":
         res = minimize(lambda x: obj(x)[0], th_start, jac=lambda x: obj(x)[1], method="L-BFGS-B", bounds=bounds,
                        callback=callback, options={"maxiter": max_iter})
         x_end = res.x
@@ -597,7 +708,7 @@ def tune_sampled(problem: SampledProblem, x0: Gains | None = None, filter_tau0: 
             "filter_tau": tf_best, "rejected_iterates": rejected, "problem": problem.describe(),
             "max_peak_ratio": max_peak_ratio, "margin_x2": margin, "seed": seed,
             "normalised_by": "per-scenario metrics of the reference gains", "J_start": J0,
-            "formulation": "epigraph (min t s.t. J_s <= t)" if epigraph else problem.how,
+            "formulation": "epigraph (min t s.t. J_s <= t)" if epigraph else problem.how, **extra,
             "optimizer_message": str(res.message)}
     out = {"gradient": TuneResult(g_best, float(J_best), status, f"sampled robust ({method}, exact gradients)",
                                   wall_grad, metrics=ev, history=hist, provenance=prov)}
@@ -616,8 +727,8 @@ def tune_nelder_mead(problem: SampledProblem, x0: Gains | None = None, filter_ta
     The same search as :func:`tune_sampled`'s baseline (seeded simplex of log-gain steps 0.3, the
     value-only compiled objective, the best points checked by :meth:`SampledProblem.evaluate`), but
     stopped after ``max_evaluations`` objective values instead of a wall time, so its result does
-    not depend on the machine's speed and can be shipped. Why a derivative-free search ships at all:
-    docs/control.md, "Why the gradient loses here" (one training scenario's objective is rough).
+    not depend on the machine's speed and can be shipped (studies/shipped_gains.py ships the better
+    of this and the gradient search on the training objective).
     """
     if not (isinstance(max_evaluations, int) and max_evaluations >= 2):
         raise ConfigError(f"max_evaluations: expected an integer >= 2, got {max_evaluations!r}")
