@@ -19,7 +19,8 @@ import numpy as np
 
 from casmm.store import atomic_write_text, cache_dir
 
-__all__ = ["bench_simulation", "bench_tracking_gradient", "bench_speed_levers", "speed_lever_lines",
+__all__ = ["bench_simulation", "bench_tracking_gradient", "bench_sampled_gradient", "sampled_gradient_lines",
+           "bench_speed_levers", "speed_lever_lines",
            "write_benchmarks"]
 
 
@@ -113,6 +114,62 @@ def bench_tracking_gradient(repeats: int = 3, log=print) -> dict:
         out["max_rel_diff"] = float(max(np.abs(np.asarray(x) - np.asarray(y)).max() / max(np.abs(np.asarray(x)).max(), 1e-300)
                                         for x, y in zip(a, b)))
     return out
+
+
+def bench_sampled_gradient(repeats: int = 3, log=print) -> dict:
+    """One value, and one value + exact gradient, of the sampled robust objective (issue 13) on one
+    ``ship-train`` scenario (condition 1, nominal, 12 s): the gradient by CasADi's reverse mode through
+    the horizon's nested mapaccum (the baseline) against the loop's discrete adjoint
+    (:mod:`casmm.loop.adjoint`), both generated C with ``EXACT_FLAGS``. The inner cost of
+    ``casmm tune --loop sampled``.
+    """
+    from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
+    from casmm.scenario.sets import ScenarioSet
+    from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SampledProblem, loop_for,
+                                                reverse_mode_objective, sampled_objective, theta_of)
+
+    if not compiler_available():
+        return {}
+    problem = SampledProblem(ScenarioSet.preset("ship-train"))
+    member = next(iter(problem.scenarios))
+    lp = loop_for(member, problem.setup)
+    th = theta_of(HAND_GAINS, HAND_FILTER_TAU)
+    args = (th, *problem._args(member), np.ones(6))
+    out = {"scenario": member.name, "steps": problem.n_steps(member)}
+    funs = {"value": sampled_objective(lp, gradient=False), "reverse": reverse_mode_objective(lp),
+            "adjoint": sampled_objective(lp, peak_gradient=False), "adjoint_peak": sampled_objective(lp)}
+    res = {}
+    for name, f in funs.items():
+        log(f"  sampled objective: {name} (compiling, cached afterwards) ...")
+        t0 = time.perf_counter()
+        fc = compile_function(f, flags=EXACT_FLAGS, cache_dir=cache_dir("bench"))
+        out[f"{name}_compile_s"] = time.perf_counter() - t0
+        res[name] = fc(*args)
+        out[f"{name}_s"] = _median_time(lambda: fc(*args), repeats)
+    ref = np.asarray(res["reverse"][1]).ravel()
+    out["max_rel_diff"] = float(max(np.abs(np.asarray(res[k][1]).ravel() - ref).max() for k in ("adjoint", "adjoint_peak"))
+                                / np.abs(ref).max())
+    return out
+
+
+def sampled_gradient_lines(g: dict) -> list[str]:
+    """The benchmarks.md section of :func:`bench_sampled_gradient`."""
+    if not g:
+        return ["## Sampled objective's exact gradient", "", "Skipped: no C compiler."]
+    base = g["reverse_s"]
+    rows = [("value only", g["value_s"]),
+            ("value + gradient, CasADi reverse mode through the nested mapaccum (baseline)", base),
+            ("value + gradient, discrete adjoint (casmm.loop.adjoint)", g["adjoint_s"]),
+            ("value + gradients of J and the peak ratio, discrete adjoint (2 directions)", g["adjoint_peak_s"])]
+    L = ["## Sampled objective's exact gradient (the inner cost of `casmm tune --loop sampled`)", "",
+         f"One `ship-train` scenario ({g['scenario']}, {g['steps']} samples at 1 kHz, delay 1 + filter, limits); "
+         "generated C with `EXACT_FLAGS`; one call each. Baseline: the gradient by CasADi's reverse mode.", "",
+         "| what | wall time | × a value | speed-up vs baseline |", "|---|---|---|---|"]
+    for name, t in rows:
+        L.append(f"| {name} | {t * 1e3:.1f} ms | {t / g['value_s']:.1f} | ×{base / t:.2f} |")
+    L += ["", f"The adjoint's gradients agree with reverse mode to {g['max_rel_diff']:.1e} (max relative difference; "
+          "tests assert <= 1e-12 on a short horizon)."]
+    return L
 
 
 def _buffer_call(F, args):
@@ -366,6 +423,7 @@ def write_benchmarks(out_dir, repeats: int = 5, log=print) -> Path:
         lines += [f"| generated C (gcc -O1), value + exact gradient; compile {g['compile_s']:.1f} s (cached) | "
                   f"{g['compiled_s'] * 1e3:.0f} ms | ×{g['vm_s'] / g['compiled_s']:.1f} |", "",
                   f"Compiled and VM outputs agree to {g['max_rel_diff']:.1e} (max relative difference)."]
+    lines += [""] + sampled_gradient_lines(bench_sampled_gradient(max(1, repeats // 2), log))
     lines += [""] + speed_lever_lines(bench_speed_levers(repeats, log=log))
     for extra in ("benchmarks_export.md", "benchmarks_engine.md"):
         p = out_dir / extra
