@@ -5,8 +5,8 @@ Writes ``results/shipped_gains.json`` — a gains file (``casmm engine --gains``
 report's numbers under ``"report"`` — and ``results/shipped_gains.md``.
 
 1. Synthesis: :func:`casmm.theory.synthesis.sampled.tune_sampled` on the ``ship-train`` scenario
-   set (L-BFGS-B with exact gradients by the sampled loop's discrete adjoint, and Nelder-Mead at the
-   same wall time as the comparison), started from the embedded study's hand-derived gains (k_3 =
+   set (normalised steepest descent with exact gradients by the sampled loop's discrete adjoint,
+   rough scenarios by value only, and Nelder-Mead at the same wall time as the comparison), started from the embedded study's hand-derived gains (k_3 =
    200, K_lambda = 1.1, 20 ms filter), ``--max-iter`` iterations (what binds, so the result does not
    depend on the machine's speed; ``--time-limit`` is a cap); then
    :func:`~casmm.theory.synthesis.sampled.tune_nelder_mead`, Nelder-Mead with a fixed budget of
@@ -81,6 +81,7 @@ def tune_row(rows, problem, time_limit, max_iter) -> dict:
     row = {"key": key, "section": "tune",
            "gradient": {"gains": g.gains.to_dict(), "filter_tau": g.provenance["filter_tau"], "J": g.objective,
                         "J_start": g.provenance["J_start"], "status": g.status, "wall_s": g.wall_s,
+                        "method": g.provenance["method"], "rough": g.provenance.get("rough_scenarios", []),
                         "n_iterations": len(g.history) - 1, "rejected": len(g.provenance["rejected_iterates"])},
            "baseline": {"gains": b.gains.to_dict(), "filter_tau": b.provenance["filter_tau"], "J": b.objective,
                         "status": b.status, "wall_s": b.wall_s, "n_evaluations": b.provenance["n_evaluations"]}}
@@ -189,13 +190,15 @@ def report(tune, designs, sampled, engine, exp, wall_s) -> str:
          f"alpha2 = {', '.join(_f(v) for v in ship['gains'].alpha2)}; K_λ = {_f(ship['gains'].K_lambda[0])}",
          f"* force sensor: delay 1 sample, first-order filter tau_f = {_f(ship['filter_tau'] * 1e3)} ms; "
          "control rate 1000 Hz (ZOH), torque limits 3 / 3 / 10 / 10 N m (wheels also by traction mu N r_w).",
-         "* Search (simulated): L-BFGS-B with exact gradients (the sampled loop's discrete adjoint, casmm.loop.adjoint) "
+         "* Search (simulated): normalised steepest descent with a value line search, exact gradients (the sampled "
+         "loop's discrete adjoint, casmm.loop.adjoint), rough scenarios by value only "
          f"on `ship-train`, the log-sum-exp worst case of the per-scenario objective normalised by the hand gains "
          f"(hand gains = 6 per scenario): {_f(g['J_start'])} -> {_f(g['J'])} in {_f(g['wall_s'], '.0f')} s "
-         f"({g['n_iterations']} iterations; {g['rejected']} better iterates refused by the simulation checks). "
+         f"({g['n_iterations']} iterations; {g['rejected']} better iterates refused by the simulation checks; "
+         f"rough: {', '.join(g.get('rough', [])) or 'none'}). "
          f"Nelder-Mead at the same wall time ({b['n_evaluations']} evaluations): {_f(b['J'])} "
          f"({'the gradient search is better' if g['J'] < b['J'] else 'the baseline is as good or better'}; "
-         "docs/control.md, \"Why the gradient loses here\").",
+         "docs/control.md, \"Rough scenarios\").",
          f"* Nelder-Mead with a fixed budget of {nm['n_evaluations']} evaluations (deterministic; {_f(nm['wall_s'], '.0f')} s): "
          f"{_f(nm['J'])}. **Shipped: the {tune['shipped_from']} result**, the better of the two deterministic "
          "searches on ship-train (both passed the same simulation checks).",
@@ -246,11 +249,11 @@ def report(tune, designs, sampled, engine, exp, wall_s) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results", help="results folder (default results)")
-    # 12, not 5: after 5 iterations the search is still on its way (6.12 -> 5.80 or -> 6.08 depending on
-    # round-off: the C_j nu change of 2026-12-16 moved one to the other), after 12 it is at 5.78
-    ap.add_argument("--max-iter", type=int, default=12,
-                    help="L-BFGS-B iterations (default 12: what binds, so the result does not depend on the "
-                         "machine's speed)")
+    # the descent stops by itself (3 iterations on ship-train: no step >= 1e-3 decreases the value);
+    # 30 is a cap that does not bind, and iterations, not wall time, bound it on a slow machine
+    ap.add_argument("--max-iter", type=int, default=30,
+                    help="gradient-search iterations (default 30; the search stops earlier by itself, so the "
+                         "result does not depend on the machine's speed)")
     ap.add_argument("--time-limit", type=float, default=900.0,
                     help="synthesis wall-time cap (s, default 900; the Nelder-Mead baseline gets the gradient "
                          "run's time)")
