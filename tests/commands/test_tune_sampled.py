@@ -56,6 +56,8 @@ def test_bad_sampled_input_is_one_line(tmp_path, capsys):
         assert msg in err and err.count("\n") == 1, err
     assert main(["tune", "--out", out, "--scenarios", "ship-train", "--quiet"]) == 2
     assert "--scenarios: does not apply to --loop continuous" in capsys.readouterr().err
+    assert main(["tune", "--out", out, "--method", "descent", "--quiet"]) == 2
+    assert "--method descent: --loop sampled only" in capsys.readouterr().err
 
 
 def test_a_bare_gains_file_may_carry_a_cascade_section(tmp_path):
