@@ -36,7 +36,8 @@ from casmm.scenario import true_plant
 
 __all__ = ["path_inertias", "velocity_loop_eigs", "velocity_loop_rate_limit", "local_instability", "wall_zoh",
            "normal_axis_rho", "k_lambda_max", "wall_damping", "filter_beta", "rigid_pole", "force_kick_response",
-           "fit_growth", "tau_noise_gain", "force_loop_summary", "CHATTER_TOL", "LOADED_CONTACT"]
+           "fit_growth", "tau_noise_gain", "force_loop_summary", "loaded_contact_chatter", "CHATTER_TOL",
+           "LOADED_CONTACT"]
 
 #: A contact run is "stable" when the loaded-contact force has no sample-to-sample chatter: rms of
 #: lambda_h(k) - lambda_h(k-1) over samples with lambda_d > 0.1 N in :data:`LOADED_CONTACT` below
@@ -240,6 +241,17 @@ def _finite(v):
     return None if v is None or not np.isfinite(v) else float(v)
 
 
+def loaded_contact_chatter(res) -> float | None:
+    """Rms of ``lambda_h(k) - lambda_h(k-1)`` over the loaded contact (``lambda_d > 0.1`` N in
+    :data:`LOADED_CONTACT`), or None when the run has no such samples; "stable" is below
+    :data:`CHATTER_TOL`."""
+    t = res.t
+    lo, hi = LOADED_CONTACT
+    sel = (t >= lo) & (t <= min(hi, t[-1])) & (res.lambda_d > 0.1)
+    dl = np.diff(res.lambda_h)[sel[1:]]
+    return float(np.sqrt(np.mean(dl ** 2))) if dl.size else None
+
+
 def force_loop_summary(res) -> dict:
     """Metrics and force-loop quality of a sampled run that did not diverge (None for a non-finite value).
 
@@ -255,9 +267,7 @@ def force_loop_summary(res) -> dict:
     row["tv_tau"] = _finite(m["tv_tauL"] + m["tv_tauR"] + m["tv_tau1"] + m["tv_tau2"])
     t = res.t
     lo, hi = LOADED_CONTACT
-    sel = (t >= lo) & (t <= min(hi, t[-1])) & (res.lambda_d > 0.1)
-    dl = np.diff(res.lambda_h)[sel[1:]]
-    row["chatter"] = float(np.sqrt(np.mean(dl ** 2))) if dl.size else None
+    row["chatter"] = loaded_contact_chatter(res)
     c = (t >= lo) & (t < CONTACT_END)
     ef = (res.lambda_d - res.lambda_h)[c]
     row["rmse_f_contact"] = float(np.sqrt(np.mean(ef ** 2))) if c.any() else None

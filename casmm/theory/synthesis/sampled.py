@@ -50,7 +50,7 @@ from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory._json import jsonable
-from casmm.theory.sampled_data import CHATTER_TOL, force_loop_summary, wall_damping
+from casmm.theory.sampled_data import CHATTER_TOL, loaded_contact_chatter, wall_damping
 from casmm.theory.synthesis.problem import SEARCH_METRICS, TuneResult, gains_from_vector
 from casmm.theory.synthesis.tracking import TimeBudget, gain_entry_names, smooth_peak, tracking_metrics
 
@@ -218,8 +218,9 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
     syms = [ca.MX.sym(n, o.sparsity()) for n, o in zip(("y", "tau_cmd"), outs)]
     Js, mvs, sps = _objective_terms(loop, syms[0], syms[1] if len(syms) > 1 else None, ref, w, N, smooth,
                                     temperature)
+    peak_bars = [ca.gradient(sps, v) for v in syms] if peak_gradient else []
     terms = ca.Function("sampled_objective_terms", syms + [ref],
-                        [Js, mvs, sps] + [ca.gradient(Js, v) for v in syms] + [ca.gradient(sps, v) for v in syms])
+                        [Js, mvs, sps] + [ca.gradient(Js, v) for v in syms] + peak_bars)
     J, mv, speak, *bars = terms(*outs, ref)
     n_dir = 2 if peak_gradient else 1
     seeds = [interleave_seeds(*((bars[i], bars[len(syms) + i]) if peak_gradient else (bars[i],)))
@@ -418,7 +419,7 @@ class SampledProblem:
         if frac > SATURATION_REFUSE:
             return (f"saturated on {member.name}: a joint at its torque limit on {100 * frac:.0f} % of the samples "
                     f"after {SATURATION_GRACE_S:g} s (from t = {first * member.dt:.3f} s; a limit cycle)")
-        c = force_loop_summary(res)["chatter"] if chatter else None
+        c = loaded_contact_chatter(res) if chatter else None
         if c is not None and c >= CHATTER_TOL:
             # the embedded study's stability criterion: a force loop that chatters in loaded contact is at
             # its limit even though nothing diverges (and a chattering run can score a *lower* objective)
