@@ -48,7 +48,8 @@ TRACKING_DEFAULTS = {"method": "slsqp", "max_iter": 20, "span": 100.0}
 #: Options of the sampled loop only (``--loop sampled``).
 SAMPLED_ONLY = {"scenarios": "--scenarios", "validate_scenarios": "--validate-scenarios", "rate": "--rate",
                 "delay": "--delay", "filter_tau": "--filter-tau", "aggregate": "--aggregate", "horizon": "--horizon",
-                "no_limits": "--no-limits", "max_peak_ratio": "--max-peak-ratio", "no_margin": "--no-margin"}
+                "no_limits": "--no-limits", "max_peak_ratio": "--max-peak-ratio", "no_margin": "--no-margin",
+                "rmse_target": "--rmse-target", "rmse_penalty": "--rmse-penalty"}
 #: Options of the continuous loop only.
 CONTINUOUS_ONLY = {"certificate": "--certificate", "max_peak_torque": "--max-peak-torque",
                    "null_space": "--null-space"}
@@ -128,6 +129,8 @@ def _run_sampled(args) -> int:
     if args.method == "ipopt":
         raise CliError("--method ipopt: does not apply to --loop sampled (descent, lbfgsb or slsqp)")
     weights = parse_weights(args.weights)
+    if args.rmse_penalty is not None and args.rmse_target is None:
+        raise CliError("--rmse-penalty: needs --rmse-target M (the specification the penalty enforces)")
     out_path = _out_file(args.out)
     train = _scenario_set(args.scenarios or "ship-train", args.rate, args.delay, "--scenarios", args.surface)
     validate = (_scenario_set(args.validate_scenarios, args.rate, args.delay, "--validate-scenarios", args.surface)
@@ -144,7 +147,9 @@ def _run_sampled(args) -> int:
         tf0 = args.filter_tau
     try:
         setup = SampledSetup(limits=None if args.no_limits else ActuatorLimits.from_params(), n_steps=args.horizon,
-                             weights=tuple((weights or {}).items()) or SampledSetup().weights)
+                             weights=tuple((weights or {}).items()) or SampledSetup().weights,
+                             rmse_target=args.rmse_target,
+                             rmse_penalty=args.rmse_penalty if args.rmse_penalty is not None else SampledSetup.rmse_penalty)
         kw = {"aggregate": args.aggregate or "lse"}
         problem = SampledProblem(train, setup, reference=(x0, tf0), **kw)
         progress = progress_printer("tune", args.quiet)
@@ -365,6 +370,13 @@ def add_parser(sub) -> None:
                    help="sampled: no actuator limits in the loop (default: motor limits and wheel traction)")
     p.add_argument("--max-peak-ratio", type=real(0), default=None,
                    help="sampled: bound on the smooth peak of commanded torque / limit (default none: the loop clips)")
+    p.add_argument("--rmse-target", type=real(0, 1, unit="m"), default=None, metavar="M",
+                   help="sampled: a tracking specification, RMSE_p <= M on each axis: every scenario's objective "
+                        "gains a squared hinge on the excess (docs/control.md, 'A tracking specification'; "
+                        "default none)")
+    p.add_argument("--rmse-penalty", type=real(0), default=None, metavar="W",
+                   help="sampled, with --rmse-target: the hinge's weight (default 100: 10 %% over the target costs "
+                        "as much as one metric of the objective)")
     p.add_argument("--no-margin", action="store_true", default=None,
                    help="sampled: skip the K_lambda x2 gain-margin simulation of accepted iterates")
     p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the random searches (default 0)")

@@ -49,13 +49,17 @@ def test_bad_sampled_input_is_one_line(tmp_path, capsys):
     out = str(tmp_path / "g.json")
     cases = [(["--scenarios", "nowhere.json"], "--scenarios: scenario set file nowhere.json: not found"),
              (["--certificate", "sdp"], "--certificate: does not apply to --loop sampled"),
-             (["--objective", "bound"], "--objective bound: does not apply to --loop sampled")]
+             (["--objective", "bound"], "--objective bound: does not apply to --loop sampled"),
+             (["--rmse-penalty", "5"], "--rmse-penalty: needs --rmse-target M"),
+             (["--rmse-target", "0"], "--rmse-target: expected a finite number of m > 0")]
     for extra, msg in cases:
         assert main([*TINY, "--out", out, *extra]) == 2
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, err
     assert main(["tune", "--out", out, "--scenarios", "ship-train", "--quiet"]) == 2
     assert "--scenarios: does not apply to --loop continuous" in capsys.readouterr().err
+    assert main(["tune", "--out", out, "--rmse-target", "0.02", "--quiet"]) == 2
+    assert "--rmse-target: does not apply to --loop continuous" in capsys.readouterr().err
     assert main(["tune", "--out", out, "--method", "descent", "--quiet"]) == 2
     assert "--method descent: --loop sampled only" in capsys.readouterr().err
 
@@ -68,3 +72,19 @@ def test_a_bare_gains_file_may_carry_a_cascade_section(tmp_path):
     doc = {**Gains.paper().to_dict(), CASCADE_KEY: CascadeSettings(arm_anti_windup=True).to_dict()}
     (tmp_path / "bare.json").write_text(json.dumps(doc))
     assert Gains.from_file(tmp_path / "bare.json") == Gains.paper()
+
+
+def test_rmse_target_reaches_the_problem(tmp_path, capsys):
+    """--rmse-target/--rmse-penalty set the problem's tracking specification (its provenance), and the
+    start's objective includes the hinge: a 1 mm target is missed on every axis in 0.3 s."""
+    train, _ = _sets(tmp_path)
+    out = tmp_path / "g.json"
+    base = [*TINY, "--scenarios", train, "--out", str(out), "--json", "--no-baseline", "--no-margin"]
+    assert main(base) == 0
+    plain = json.loads(capsys.readouterr().out)["gradient"]
+    assert main([*base, "--rmse-target", "0.001", "--rmse-penalty", "7"]) == 0
+    spec = json.loads(capsys.readouterr().out)["gradient"]
+    problem = spec["provenance"]["problem"]
+    assert (problem["rmse_target"], problem["rmse_penalty"]) == (0.001, 7.0)
+    assert plain["provenance"]["problem"]["rmse_target"] is None
+    assert spec["provenance"]["J_start"] > plain["provenance"]["J_start"] + 7 * 0.5

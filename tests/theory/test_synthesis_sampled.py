@@ -19,7 +19,8 @@ from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory.synthesis.problem import SEARCH_METRICS
 from casmm.theory.synthesis.sampled import (HAND_FILTER_TAU, HAND_GAINS, SAMPLED_ENTRY_NAMES, SampledProblem,
                                             SampledSetup, aggregate, design_of, reverse_mode_objective,
-                                            sampled_objective, theta_of, tune_nelder_mead, tune_sampled)
+                                            sampled_objective, spec_penalty, theta_of, tune_nelder_mead,
+                                            tune_sampled)
 
 SHORT = replace(Scenario.paper(2), trajectory=PaperTrajectory(T1=0.05, T2=0.15, T3=0.2))
 
@@ -71,6 +72,39 @@ def test_sampled_objective_gradient_equals_reverse_mode(limits):
         got = np.asarray(got).ravel()
         assert np.abs(ref).max() > 0 and np.allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max()), (got, ref)
     assert sampled_objective(lp, peak_gradient=False).name_out() == ["J", "dJ", "metrics", "speak"]
+
+
+def test_spec_penalty_is_a_squared_hinge():
+    """Zero at and below the target, (r / target - 1)^2 per axis above it, times the weight."""
+    assert spec_penalty([0.01, 0.02, 0.019], 0.02, 100.0) == 0.0
+    assert spec_penalty([0.022, 0.01, 0.03], 0.02, 100.0) == pytest.approx(100 * (0.1 ** 2 + 0.5 ** 2))
+    for field, bad in (("rmse_target", {"rmse_target": 0.0}), ("rmse_target", {"rmse_target": float("nan")}),
+                       ("rmse_target", {"rmse_target": True}),
+                       ("rmse_penalty", {"rmse_target": 0.02, "rmse_penalty": -1.0})):
+        with pytest.raises(ConfigError, match=field):
+            SampledSetup(backend="vm", **bad)
+    assert SampledSetup(backend="vm").spec is None and SampledSetup(backend="vm", rmse_target=0.02).spec == (0.02, 100.0)
+
+
+def test_spec_adds_its_penalty_with_the_exact_gradient():
+    """The objective with a specification is the one without plus the hinge of its own RMSEs (the
+    metrics output), and its adjoint gradient equals reverse mode's (same tolerance as above). The
+    target 0.2 mm is below every axis' RMSE on SHORT, so each hinge is active and enters dJ."""
+    lp = SampledLoop(RobustController(), SHORT, delay=1, filter_tau=0.02, limits=ActuatorLimits.from_params(),
+                     force_noise=True, filter_input=True)
+    inp = lp.inputs(n_steps=lp.n_steps)
+    args = [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :],
+            np.array([0.01, 0.01, 0.01, 0.1, 50.0, 5.0])]
+    th = theta_of(HAND_GAINS, HAND_FILTER_TAU)
+    spec = (2e-4, 3.0)
+    plain, with_spec = sampled_objective(lp)(th, *args), sampled_objective(lp, spec=spec)(th, *args)
+    rm = np.asarray(plain[2]).ravel()[0:3]
+    assert np.all(rm > spec[0])
+    assert float(with_spec[0]) == pytest.approx(float(plain[0]) + spec_penalty(rm, *spec), rel=1e-13)
+    ref = np.asarray(reverse_mode_objective(lp, spec=spec)(th, *args)[1]).ravel()
+    got = np.asarray(with_spec[1]).ravel()
+    assert not np.allclose(got, np.asarray(plain[1]).ravel())
+    assert np.allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
 def test_saturated_samples_pass_the_subgradient():

@@ -55,7 +55,7 @@ from casmm.theory.synthesis.problem import SEARCH_METRICS, TuneResult, gains_fro
 from casmm.theory.synthesis.tracking import TimeBudget, gain_entry_names, smooth_peak, tracking_metrics
 
 __all__ = ["SAMPLED_ENTRY_NAMES", "SAMPLED_BOUNDS", "HAND_GAINS", "HAND_FILTER_TAU", "SampledSetup",
-           "SampledProblem", "sampled_objective", "reverse_mode_objective", "tune_sampled", "tune_nelder_mead", "theta_of", "design_of",
+           "SampledProblem", "sampled_objective", "reverse_mode_objective", "spec_penalty", "tune_sampled", "tune_nelder_mead", "theta_of", "design_of",
            "AGGREGATES"]
 
 #: The searched entries: the robust gain vector (GAIN_LAYOUT order) and the filter time constant.
@@ -117,12 +117,21 @@ class SampledSetup:
     weights : tuple of (metric, weight)
         Objective weights (default 1 for each of :data:`SEARCH_METRICS`).
     backend : {"auto", "compiled", "vm"}
+    rmse_target : float or None
+        A tracking specification (m): each scenario's objective gains the squared hinge
+        ``rmse_penalty * sum_a max(0, RMSE_a / rmse_target - 1)^2`` over the axes x, y, z
+        (:func:`spec_penalty`; docs/control.md, "A tracking specification"). None: no spec.
+    rmse_penalty : float
+        The hinge's weight (> 0), in units of the normalised objective (the reference gains score 1
+        per weighted metric): the default 100 makes 10 % over the target cost as much as one metric.
     """
 
     limits: ActuatorLimits | None = ActuatorLimits.from_params()
     n_steps: int | None = None
     weights: tuple = tuple((m, 1.0) for m in SEARCH_METRICS)
     backend: str = "auto"
+    rmse_target: float | None = None
+    rmse_penalty: float = 100.0
 
     def __post_init__(self):
         if self.limits is not None and not isinstance(self.limits, ActuatorLimits):
@@ -140,6 +149,18 @@ class SampledSetup:
             raise ConfigError("backend: 'compiled' needs a C compiler; use 'vm'")
         if self.backend == "auto":
             object.__setattr__(self, "backend", "compiled" if compiler_available() else "vm")
+        for name, v, none_ok in (("rmse_target", self.rmse_target, True), ("rmse_penalty", self.rmse_penalty, False)):
+            if v is None and none_ok:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"{name}: expected a finite number > 0" + (" (m) or None" if none_ok else "")
+                                  + f", got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def spec(self) -> tuple | None:
+        """``(rmse_target, rmse_penalty)`` for :func:`sampled_objective`, or None without a target."""
+        return None if self.rmse_target is None else (self.rmse_target, self.rmse_penalty)
 
 
 def substeps_for(member: SampledScenario) -> int:
@@ -179,7 +200,7 @@ def wall_of(member: SampledScenario) -> tuple[float, float]:
 
 def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: int | None = None,
                       smooth: float = 1e-3, temperature: float = 1.0, gradient: bool = True,
-                      peak_gradient: bool = True) -> ca.Function:
+                      peak_gradient: bool = True, spec: tuple | None = None) -> ca.Function:
     """One scenario's normalised objective through ``loop`` (needs ``force_noise`` and ``filter_input``).
 
     ``(theta[11], x0, p_plant, scales, wall, noise[1 x N], ref[6]) -> (J, dJ, metrics[6], speak, dspeak)``
@@ -188,7 +209,8 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
     ``tau_cmd / tau_lim``; of ``tau`` when the loop has no limits). ``gradient=False`` leaves out
     ``dJ`` and ``dspeak`` (the derivative-free baseline's Function); ``peak_gradient=False`` leaves
     out ``dspeak`` only (a search without a peak constraint: the backward sweep then carries one
-    adjoint direction instead of two, 40 % less work).
+    adjoint direction instead of two, 40 % less work). ``spec = (rmse_target, rmse_penalty)`` adds
+    :func:`spec_penalty` of the three position RMSEs to ``J`` (:class:`SampledSetup`).
 
     The gradients are the loop's discrete adjoint (:func:`casmm.loop.adjoint.horizon_adjoint`), not
     CasADi's reverse mode through the horizon's nested mapaccum: the same derivative (equal to
@@ -210,14 +232,14 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
     ins, names = [th, x0, pp, sc, wall, noise, ref], ["theta", "x0", "p_plant", "scales", "wall", "noise", "ref"]
     tau_cmd = res[2] if loop.limits is not None else None     # the step logs tau_cmd only with limits
     if not gradient:
-        J, mv, speak = _objective_terms(loop, res[1], tau_cmd, ref, w, N, smooth, temperature)
+        J, mv, speak = _objective_terms(loop, res[1], tau_cmd, ref, w, N, smooth, temperature, spec)
         return ca.Function("sampled_objective_value", ins, [J, mv, speak], names, ["J", "metrics", "speak"])
     # The gradient by the loop's discrete adjoint (casmm.loop.adjoint): the terms as a Function of the
     # horizon's outputs give the per-sample seeds, one backward sweep carries J's and speak's at once.
     outs = [res[1]] + ([tau_cmd] if tau_cmd is not None else [])
     syms = [ca.MX.sym(n, o.sparsity()) for n, o in zip(("y", "tau_cmd"), outs)]
     Js, mvs, sps = _objective_terms(loop, syms[0], syms[1] if len(syms) > 1 else None, ref, w, N, smooth,
-                                    temperature)
+                                    temperature, spec)
     peak_bars = [ca.gradient(sps, v) for v in syms] if peak_gradient else []
     terms = ca.Function("sampled_objective_terms", syms + [ref],
                         [Js, mvs, sps] + [ca.gradient(Js, v) for v in syms] + peak_bars)
@@ -239,22 +261,35 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
                        ["J", "dJ", "metrics", "speak", "dspeak"])
 
 
-def reverse_mode_objective(loop: SampledLoop, weights: dict | None = None, n_steps: int | None = None) -> ca.Function:
+def reverse_mode_objective(loop: SampledLoop, weights: dict | None = None, n_steps: int | None = None,
+                           spec: tuple | None = None) -> ca.Function:
     """:func:`sampled_objective`'s outputs with the gradients by CasADi's reverse mode through the
     horizon's mapaccum instead of the discrete adjoint: the baseline the adjoint is tested
     (tests/theory/test_synthesis_sampled.py) and benchmarked (``make bench``) against."""
-    fv = sampled_objective(loop, weights, n_steps, gradient=False)
+    fv = sampled_objective(loop, weights, n_steps, gradient=False, spec=spec)
     syms = [ca.MX.sym(fv.name_in(i), fv.sparsity_in(i)) for i in range(fv.n_in())]
     J, mv, sp = fv(*syms)
     return ca.Function("sampled_objective_reverse", syms, [J, ca.gradient(J, syms[0]), mv, sp, ca.gradient(sp, syms[0])],
                        fv.name_in(), ["J", "dJ", "metrics", "speak", "dspeak"])
 
 
-def _objective_terms(loop, Y, tau_cmd, ref, w, N, smooth, temperature):
+def spec_penalty(rmse, target: float, penalty: float):
+    """The tracking specification's squared hinge ``penalty * sum_a max(0, rmse_a / target - 1)^2``.
+
+    Zero while every axis meets ``target`` (so it leaves a design that meets the spec to the other
+    metrics), C1 at the target (the descent's line search and the adjoint need no subgradient), and
+    quadratic beyond it: 10 % over costs ``penalty / 100``. Works on numbers and CasADi symbols.
+    """
+    return penalty * sum(ca.fmax(0, r / target - 1) ** 2 for r in rmse)
+
+
+def _objective_terms(loop, Y, tau_cmd, ref, w, N, smooth, temperature, spec=None):
     """``(J, metrics, speak)`` of a horizon's outputs ``Y`` (LOOP_OUTPUTS rows) and commanded torque."""
     o = {name: Y[off:off + size, :] for name, (off, size) in offsets(LOOP_OUTPUTS).items()}
     met = tracking_metrics(o, N, loop.dt, smooth)
     J = sum(w[m] * met[m] / ref[i] for i, m in enumerate(SEARCH_METRICS) if w[m])
+    if spec is not None:
+        J = J + spec_penalty([met["rmse_x"], met["rmse_y"], met["rmse_z"]], *spec)
     if loop.limits is not None:
         lim = ca.DM(loop.limits.tau_lim)
         speak = smooth_peak(tau_cmd / ca.repmat(lim, 1, N), smooth / float(lim.full().min()), temperature / 100.0)
@@ -334,7 +369,7 @@ class SampledProblem:
         key = (id(lp), self.n_steps(member), gradient, peak)
         if key not in self._funs:
             f = sampled_objective(lp, dict(self.setup.weights), self.n_steps(member), gradient=gradient,
-                                  peak_gradient=peak)
+                                  peak_gradient=peak, spec=self.setup.spec)
             if self.setup.backend == "compiled":
                 # EXACT_FLAGS: -O3 -march=native without FP contraction, bit-identical to -O1 (the
                 # loop's own libraries use them too); the adjoint sweep is ~35 % faster with them
@@ -491,6 +526,7 @@ class SampledProblem:
         st = self.setup
         return jsonable({"scenarios": self.scenarios.to_dict(), "limits": st.limits.to_dict() if st.limits else None,
                          "n_steps": st.n_steps, "weights": dict(st.weights), "backend": st.backend,
+                         "rmse_target": st.rmse_target, "rmse_penalty": st.rmse_penalty,
                          "aggregate": self.how, "temperature": self.temperature, "alpha": self.alpha,
                          "reference": {"gains": self.reference[0].to_dict(), "filter_tau": self.reference[1]}})
 
