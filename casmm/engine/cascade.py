@@ -132,19 +132,23 @@ class CascadeSettings:
     @classmethod
     def from_dict(cls, data, source: str = CASCADE_KEY) -> CascadeSettings:
         """Settings from a gains file's ``"cascade"`` object, ``{"command_torque": "commanded" |
-        "limited", "arm_anti_windup": true | false}`` (both optional; absent: the default).
+        "limited", "arm_anti_windup": true | false, "arm_pid": [Kp, Ki, Kd]}`` (each optional;
+        absent: the default).
 
-        Only how the command saturates belongs to a gain set (it is part of the plant the gains
-        were tuned for); the low-level loops' numbers are the robot's and stay the defaults.
+        What belongs to a gain set is what the gains were tuned and checked with and what ships with
+        them: how the command saturates, and the arm's joint servo (firmware next to the law: with
+        the shipped gains a stiffer servo at the same damping ratio removes a 25 Hz oscillation of
+        the default one, docs/control.md, "The cascade mode"). The platform's rate limits, the wheel
+        servo and the velocity limit are the robot's and stay the defaults.
 
         Raises
         ------
         ConfigError
             ``data`` not an object, unknown keys, a ``command_torque`` not in
-            :data:`COMMAND_TORQUES` or an ``arm_anti_windup`` that is not a boolean (one line
-            naming ``source`` and the key).
+            :data:`COMMAND_TORQUES`, an ``arm_anti_windup`` that is not a boolean or an ``arm_pid``
+            that is not three finite numbers >= 0 (one line naming ``source`` and the key).
         """
-        keys = ("command_torque", "arm_anti_windup")
+        keys = ("command_torque", "arm_anti_windup", "arm_pid")
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: expected a JSON object with keys from {list(keys)}, "
                               f"got {type(data).__name__}")
@@ -155,11 +159,18 @@ class CascadeSettings:
             check_mode(f"{source}.command_torque", data["command_torque"], COMMAND_TORQUES)
         if "arm_anti_windup" in data and not isinstance(data["arm_anti_windup"], bool):
             raise ConfigError(f"{source}.arm_anti_windup: expected true or false, got {data['arm_anti_windup']!r}")
-        return cls(**{k: data[k] for k in keys if k in data})
+        if "arm_pid" in data:
+            v = data["arm_pid"]
+            if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in v)):
+                raise ConfigError(f"{source}.arm_pid: expected [Kp, Ki, Kd], three finite numbers >= 0 "
+                                  f"(N m/rad, N m/(rad s), N m s/rad), got {v!r}")
+        return cls(**{k: (tuple(data[k]) if k == "arm_pid" else data[k]) for k in keys if k in data})
 
     def to_dict(self) -> dict:
         """The ``"cascade"`` object of a gains file (what :meth:`from_dict` reads back)."""
-        return {"command_torque": self.command_torque, "arm_anti_windup": self.arm_anti_windup}
+        return {"command_torque": self.command_torque, "arm_anti_windup": self.arm_anti_windup,
+                "arm_pid": list(self.arm_pid)}
 
 
 @dataclass(frozen=True)

@@ -61,9 +61,16 @@ def test_section_round_trip_and_errors():
     assert CascadeSettings.from_dict(s.to_dict()) == s
     assert CascadeSettings.from_dict({}) == CascadeSettings()
     assert CascadeSettings.from_dict({"arm_anti_windup": True}) == CascadeSettings(arm_anti_windup=True)
+    stiff = CascadeSettings(arm_anti_windup=True, arm_pid=(200.0, 1000.0, 4.24))
+    assert CascadeSettings.from_dict(stiff.to_dict()) == stiff and stiff.to_dict()["arm_pid"] == [200.0, 1000.0, 4.24]
+    assert CascadeSettings.from_dict({"arm_pid": [200, 1000, 4]}).arm_pid == (200.0, 1000.0, 4.0)
     for bad, match in [([], "cascade: expected a JSON object"), ({"wheel_pid": [1, 2, 3]}, r"unknown key\(s\)"),
                        ({"command_torque": "max"}, "cascade.command_torque: expected one of"),
-                       ({"arm_anti_windup": "true"}, "cascade.arm_anti_windup: expected true or false")]:
+                       ({"arm_anti_windup": "true"}, "cascade.arm_anti_windup: expected true or false"),
+                       ({"arm_pid": [200, 1000]}, r"cascade.arm_pid: expected \[Kp, Ki, Kd\]"),
+                       ({"arm_pid": [200, -1, 4]}, "cascade.arm_pid: expected"),
+                       ({"arm_pid": [200, "NaN", 4]}, "cascade.arm_pid: expected"),
+                       ({"arm_pid": [True, 1, 4]}, "cascade.arm_pid: expected")]:
         with pytest.raises(ConfigError, match=match):
             CascadeSettings.from_dict(bad, CASCADE_KEY)
 
