@@ -44,6 +44,7 @@ reproduce: $(STAMP)
 	$(PY) studies/gain_study.py --out results
 	$(PY) studies/proved_bounds.py --out results
 	$(PY) studies/shipped_gains.py --out results
+	$(PY) studies/tracking_limit.py --law-front --out results
 	$(PY) studies/embedded_study.py --out results --gains results/tuned_gains.json
 	$(PY) studies/engine_validation.py --out results
 	$(PY) -m casmm sweep robustness-c2 --n $(SWEEP_N) --out build/sweep-robustness-c2 --report-to results --quiet

@@ -13,6 +13,11 @@ Writes ``tracking_limit.md`` (default into results/): per paper condition,
 
 Run: ``python studies/tracking_limit.py [--out DIR] [--horizon 1.0] [--intervals 100]``
 (about 2-5 min per solve on one free core).
+
+``--law-front`` instead writes ``law_front.md`` (+ ``.json``): how close the robust law itself gets to
+"RMSE_p <= 2 cm on every axis" under the same limits (:func:`law_front`: a scan of the x gains, then
+Nelder-Mead on the nine position gains minimising the worst axis in condition 1), and whether the
+result survives condition 2, the joint plant and MuJoCo (about 5 min).
 """
 
 from __future__ import annotations
@@ -72,6 +77,146 @@ def study(condition: int, horizon: float, intervals: int) -> dict:
     return out
 
 
+def _axes(res) -> tuple[np.ndarray, float]:
+    """RMSE_p per world axis (x, y, z; m) and RMSE_f (N) of a loop run."""
+    e = np.asarray(res.data["X_d"]) - np.asarray(res.data["X_T"])
+    ef = np.asarray(res.data["lambda_d"]).ravel() - np.asarray(res.data["lambda_h"]).ravel()
+    rm = np.sqrt((e ** 2).mean(0))
+    return np.r_[rm[2], rm[0], rm[1]], float(np.sqrt((ef ** 2).mean()))
+
+
+def _sampled(gains, condition, plant="task", null_space="off"):
+    """The shipping loop of the study: 1 kHz, force delayed one sample through the hand filter, limits."""
+    from casmm.control.null_space import NullSpaceGains, with_null_space
+
+    ctrl = with_null_space(RobustController(gains), null_space, NullSpaceGains(k_ns=5.0))
+    lp = SampledLoop(ctrl, Scenario.paper(condition), plant=plant, delay=1, filter_tau=HAND_FILTER_TAU,
+                     limits=ActuatorLimits.from_params(), substeps=2 if plant == "joint" else 1)
+    res = lp.run(check=False)
+    rm, rf = _axes(res)
+    return {"rmse_p": rm.tolist(), "rmse_f": rf, "diverged_at": res.provenance["diverged_at"]}
+
+
+def law_front(max_evaluations: int = 300) -> dict:
+    """The robust law's best worst-axis RMSE_p under the limits (condition 1, task plant; simulated).
+
+    Scan: k_x in {200, 400, 800} x alpha1_x in {3, 6, 12} (the hand gains' other entries). Then
+    Nelder-Mead (scipy, deterministic) over the logs of the nine position gains k, alpha1, alpha2
+    (K_lambda and the filter at the hand values: they set the force loop, not the approach) from the
+    scan's best, on ``max_a RMSE_a``. The result is re-run on condition 2, on the joint plant with
+    and without the damping null-space term, and in MuJoCo (torque mode, delayed force through the
+    filter; the engine study's scene), where a design that tracks in casmm's loop can still tip over
+    or chatter (TV_tau).
+    """
+    from scipy.optimize import minimize
+
+    from casmm.control.gains import gain_vector
+    from casmm.theory.synthesis.problem import gains_from_vector
+
+    g0 = np.asarray(gain_vector(HAND_GAINS), float)
+
+    def design(z):
+        g = g0.copy()
+        g[:9] = g0[:9] * np.exp(z)
+        return gains_from_vector(g)
+
+    def worst(z):
+        r = _sampled(design(z), 1)
+        return 1e3 if r["diverged_at"] is not None or not np.all(np.isfinite(r["rmse_p"])) else max(r["rmse_p"])
+
+    scan = []
+    for kx in (200.0, 400.0, 800.0):
+        for a1x in (3.0, 6.0, 12.0):
+            z = np.zeros(9)
+            z[2], z[5] = math.log(kx / g0[2]), math.log(a1x / g0[5])
+            scan.append({"k_x": kx, "alpha1_x": a1x, "worst": worst(z), "z": z})
+    start = min(scan, key=lambda r: r["worst"])
+    tic = time.perf_counter()
+    res = minimize(worst, start["z"], method="Nelder-Mead", options={"maxfev": max_evaluations, "xatol": 1e-3,
+                                                                      "fatol": 1e-5})
+    best = design(res.x)
+    out = {"scan": [{k: v for k, v in r.items() if k != "z"} for r in scan], "nm_wall_s": time.perf_counter() - tic,
+           "nm_evaluations": int(res.nfev), "gains": best.to_dict(), "hand": {}, "best": {}}
+    for name, g in (("hand", HAND_GAINS), ("best", best)):
+        for cond in (1, 2):
+            out[name][f"task c{cond}"] = _sampled(g, cond)
+            for ns in ("off", "damp"):
+                out[name][f"joint {ns} c{cond}"] = _sampled(g, cond, "joint", ns)
+            out[name].update(_engine(g, cond))
+    out["tv_by_time"] = _tv_by_time(best)
+    return out
+
+
+def _tv_by_time(gains, ends=(1.0, 3.0, 9.0, 12.0)) -> dict:
+    """When the torques of ``gains`` chatter in MuJoCo: TV_tau of the ``damp`` run in condition 1 up to
+    each end time (the free approach, the contact phase [3, 9) s, the free retreat)."""
+    try:
+        from casmm.engine import EngineLoop, EngineOptions
+    except ImportError as exc:
+        return {"failure": f"not run: {exc}"}
+    from casmm.control.null_space import NullSpaceGains, with_null_space
+
+    tv = {}
+    for end in ends:
+        opts = EngineOptions(mode="torque", force_measurement="delayed", filter_tau=HAND_FILTER_TAU)
+        ctrl = with_null_space(RobustController(gains), "damp", NullSpaceGains(k_ns=5.0))
+        with np.errstate(all="ignore"):
+            # just before the contact switch at 3 s, so that window holds free motion only
+            res = EngineLoop(ctrl, Scenario.paper(1), opts).run(duration=end - 1e-2 if end == 3.0 else end,
+                                                                raise_on_failure=False)
+        m = res.metrics()
+        tv[f"{end:g}"] = sum(m.get(k, math.nan) for k in ("tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2"))
+    return tv
+
+
+def _engine(gains, condition) -> dict:
+    """MuJoCo torque mode, delayed force through the hand filter, without and with the damping term."""
+    try:
+        from casmm.engine import EngineLoop, EngineOptions
+    except ImportError as exc:                       # the optional dependency; the row says why it is missing
+        return {"mujoco": {"failure": f"not run: {exc}"}}
+    from casmm.control.null_space import NullSpaceGains, with_null_space
+
+    rows = {}
+    for ns in ("off", "damp"):
+        opts = EngineOptions(mode="torque", force_measurement="delayed", filter_tau=HAND_FILTER_TAU)
+        ctrl = with_null_space(RobustController(gains), ns, NullSpaceGains(k_ns=5.0))
+        with np.errstate(all="ignore"):
+            res = EngineLoop(ctrl, Scenario.paper(condition), opts).run(raise_on_failure=False)
+        m = res.metrics() if res.duration > 0.5 else {}
+        rows[f"mujoco {ns} c{condition}"] = {
+            "failure": res.failure, "duration": res.duration,
+            "rmse_p": [m.get(f"rmse_{a}", math.nan) for a in "xyz"], "rmse_f": m.get("rmse_f", math.nan),
+            "tv": sum(m.get(k, math.nan) for k in ("tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2"))}
+    return rows
+
+
+def law_front_report(r) -> str:
+    L = ["# How close does the robust law get to RMSE_p <= 2 cm per axis?", "",
+         "Generated by `python studies/tracking_limit.py --law-front`; do not edit. All numbers *simulated*: "
+         "1 kHz, force delayed one sample through the 20 ms filter, limits "
+         f"{ActuatorLimits.from_params().tau_lim.tolist()} N m; the search minimises the worst axis of condition 1 "
+         f"on the task plant ({r['nm_evaluations']} Nelder-Mead evaluations, {r['nm_wall_s']:.0f} s, from the best "
+         "point of the scan). docs/control.md, \"Can 2 cm be reached under the limits?\", reads them.", "",
+         "Scan (k_x, alpha1_x; worst axis, cm): " + ", ".join(f"({s['k_x']:g}, {s['alpha1_x']:g}): "
+                                                           f"{100 * s['worst']:.2f}" for s in r["scan"]), "",
+         "Best gains: " + "; ".join(f"{k} = {', '.join(f'{v:.4g}' for v in vals)}" for k, vals in r["gains"].items()),
+         "", "| design | loop | ran | RMSE_p x / y / z (cm) | RMSE_f (N) | TV_tau (N m) |", "|---|---|---|---|---|---|"]
+    for name in ("hand", "best"):
+        for loop, row in r[name].items():
+            ran = ("diverged" if row.get("diverged_at") is not None else
+                   row["failure"] if row.get("failure") else "12 s")
+            tv = f"{row['tv']:.0f}" if "tv" in row else "–"
+            rm = " / ".join(f"{100 * v:.2f}" for v in row.get("rmse_p", [math.nan] * 3))
+            L.append(f"| {name} | {loop} | {ran} | {rm} | {row.get('rmse_f', math.nan):.3f} | {tv} |")
+    tv = r.get("tv_by_time", {})
+    if "failure" not in tv:
+        ends = list(tv)
+        L += ["", "When the best gains chatter (MuJoCo, `damp`, condition 1; TV_τ accumulated up to each time, "
+              "N m): " + ", ".join(f"{e} s: {tv[e]:.3g}" for e in ends)]
+    return "\n".join(L) + "\n"
+
+
 def report(rows, horizon) -> str:
     L = ["# Can RMSE_p <= 2 cm be reached under the torque limits?", "",
          "Generated by `studies/tracking_limit.py`; do not edit. docs/control.md \"Can 2 cm be reached under "
@@ -108,8 +253,18 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results")
     ap.add_argument("--horizon", type=float, default=1.0)
     ap.add_argument("--intervals", type=int, default=100)
+    ap.add_argument("--law-front", action="store_true",
+                    help="write law_front.md: the robust law's own best worst-axis RMSE_p (about 5 min)")
+    ap.add_argument("--max-evaluations", type=int, default=300, help="--law-front: Nelder-Mead evaluations")
     a = ap.parse_args(argv)
     tic = time.perf_counter()
+    if a.law_front:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        r = law_front(a.max_evaluations)
+        (out / "law_front.md").write_text(law_front_report(r) + f"\nWall time {time.perf_counter() - tic:.0f} s.\n")
+        (out / "law_front.json").write_text(json.dumps(r, indent=1, default=float))
+        return 0
     rows = [study(c, a.horizon, a.intervals) for c in (1, 2)]
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
