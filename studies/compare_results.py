@@ -1,6 +1,6 @@
 """Compare a regenerated results/ with a git revision: every metric must be equal, bit for bit.
 
-    python studies/compare_results.py [--ref GITREF] [--results DIR] [--against DIR] [--files F ...]
+    python studies/compare_results.py [--ref GITREF] [--results DIR] [--against DIR] [--files F ...] [--rtol R]
 
 Reads each file of casmm.report.compare.FILES from DIR (default results/) and from ``git show
 GITREF:results/FILE`` (default HEAD) or the folder given by --against, prints a table of files,
@@ -25,10 +25,17 @@ def main(argv=None) -> int:
     ap.add_argument("--against", default=None, metavar="DIR",
                     help="compare with this folder instead of a git revision")
     ap.add_argument("--files", nargs="+", default=list(FILES), help=f"files to compare (default: {' '.join(FILES)})")
+    ap.add_argument("--rtol", type=float, default=0.0,
+                    help="relative tolerance of a number (default 0: bit for bit; for results made on another "
+                         "machine, whose round-off differs, e.g. 1e-9)")
     args = ap.parse_args(argv)
+    if not (0 <= args.rtol < 1):
+        print(f"compare_results: error: --rtol: expected a relative tolerance in [0, 1), got {args.rtol}",
+              file=sys.stderr)
+        return 2
     try:
         comparisons = compare_results(args.results, ref=args.ref, repo=args.repo, files=args.files,
-                                      against=args.against)
+                                      against=args.against, rtol=args.rtol)
     except RuntimeError as exc:
         print(f"compare_results: error: {exc}", file=sys.stderr)
         return 2

@@ -113,6 +113,11 @@ class FileComparison:
         Empty when the file is unchanged.
     status : str
         ``"compared"``, ``"missing"`` (not in the new results) or ``"missing in reference"``.
+    rtol : float
+        Relative tolerance of a number (0: bit for bit, the default).
+    max_rel : float
+        The largest relative difference ``|a - b| / max(|a|, |b|)`` of the numbers compared, within
+        the tolerance or not (0 when every number is equal).
     """
 
     name: str
@@ -120,14 +125,23 @@ class FileComparison:
     skipped: int = 0
     differences: list = field(default_factory=list)
     status: str = "compared"
+    rtol: float = 0.0
+    max_rel: float = 0.0
 
     @property
     def ok(self) -> bool:
         return self.status == "compared" and not self.differences
 
 
-def _same_number(a: float, b: float) -> bool:
-    return a == b or (math.isnan(a) and math.isnan(b))
+def _same_number(a: float, b: float, fc: FileComparison | None = None) -> bool:
+    """Equal, both NaN, or (with ``fc.rtol`` > 0) within the relative tolerance; records ``fc.max_rel``."""
+    if a == b or (math.isnan(a) and math.isnan(b)):
+        return True
+    if fc is None or not (math.isfinite(a) and math.isfinite(b)):
+        return False
+    rel = abs(a - b) / max(abs(a), abs(b))
+    fc.max_rel = max(fc.max_rel, rel)
+    return rel <= fc.rtol
 
 
 def _as_number(text: str):
@@ -142,7 +156,7 @@ def _compare_strings(fc: FileComparison, where: str, ref: str, new: str) -> None
     a, b = _as_number(ref.strip()), _as_number(new.strip())
     if a is not None and b is not None:
         fc.values += 1
-        if not _same_number(a, b):
+        if not _same_number(a, b, fc):
             fc.differences.append(Difference(fc.name, where, ref.strip(), new.strip()))
         return
     na, nb = _NUMBER.findall(ref), _NUMBER.findall(new)
@@ -152,7 +166,7 @@ def _compare_strings(fc: FileComparison, where: str, ref: str, new: str) -> None
         fc.differences.append(Difference(fc.name, where, ref.strip(), new.strip()))
         return
     for i, (x, y) in enumerate(zip(na, nb)):
-        if not _same_number(float(x), float(y)):
+        if not _same_number(float(x), float(y), fc):
             label = where if len(na) == 1 else f"{where}, number {i + 1}"
             fc.differences.append(Difference(fc.name, label, x, y))
 
@@ -180,7 +194,7 @@ def _compare_values(fc: FileComparison, where: str, ref, new, rules: Rules) -> N
             fc.differences.append(Difference(fc.name, where, json.dumps(ref), json.dumps(new)))
     elif isinstance(ref, (int, float)) and isinstance(new, (int, float)):
         fc.values += 1
-        if not _same_number(float(ref), float(new)):
+        if not _same_number(float(ref), float(new), fc):
             fc.differences.append(Difference(fc.name, where, repr(ref), repr(new)))
     elif isinstance(ref, str) and isinstance(new, str):
         _compare_strings(fc, where, ref, new)
@@ -254,7 +268,7 @@ def _compare_markdown(fc: FileComparison, ref: str, new: str, rules: Rules) -> N
             _compare_strings(fc, f"line {n}, column {col!r}", x, y)
 
 
-def compare_text(name: str, ref: str, new: str, rules: Rules | None = None) -> FileComparison:
+def compare_text(name: str, ref: str, new: str, rules: Rules | None = None, rtol: float = 0.0) -> FileComparison:
     """Compare two versions of the results file ``name`` (its suffix chooses the parser).
 
     Parameters
@@ -265,9 +279,14 @@ def compare_text(name: str, ref: str, new: str, rules: Rules | None = None) -> F
         The reference and the regenerated contents.
     rules : Rules, optional
         Default ``RULES.get(name, Rules())``.
+    rtol : float
+        Relative tolerance of the numbers (default 0, bit for bit; > 0 compares results made on
+        another machine, whose round-off differs).
     """
+    if not (isinstance(rtol, (int, float)) and math.isfinite(rtol) and 0 <= rtol < 1):
+        raise ValueError(f"rtol: expected a relative tolerance in [0, 1), got {rtol!r}")
     rules = rules or RULES.get(name, Rules())
-    fc = FileComparison(name)
+    fc = FileComparison(name, rtol=float(rtol))
     suffix = Path(name).suffix
     if suffix == ".json":
         _compare_json(fc, ref, new, rules)
@@ -295,7 +314,7 @@ def read_git_file(repo, ref: str, path: str) -> str | None:
 
 
 def compare_results(results, ref: str = "HEAD", repo=".", files=FILES, against=None,
-                    ref_dir: str = "results") -> list:
+                    ref_dir: str = "results", rtol: float = 0.0) -> list:
     """Compare the files of ``results`` with a git revision or a reference folder.
 
     Parameters
@@ -312,6 +331,8 @@ def compare_results(results, ref: str = "HEAD", repo=".", files=FILES, against=N
         A reference folder instead of a git revision (``ref`` and ``repo`` are then unused).
     ref_dir : str
         Folder of the files inside the repository.
+    rtol : float
+        Relative tolerance of the numbers (:func:`compare_text`; default 0, bit for bit).
 
     Returns
     -------
@@ -331,15 +352,16 @@ def compare_results(results, ref: str = "HEAD", repo=".", files=FILES, against=N
         if new is None or old is None:
             out.append(FileComparison(name, status="missing" if new is None else "missing in reference"))
             continue
-        out.append(compare_text(name, old, new))
+        out.append(compare_text(name, old, new, rtol=rtol))
     return out
 
 
 def format_report(comparisons, max_listed: int = 40) -> str:
     """A table of the files compared, values compared and differences, then the differences."""
-    lines = ["| file | status | values compared | skipped | differences |", "|---|---|---|---|---|"]
+    lines = ["| file | status | values compared | skipped | differences | largest relative difference |",
+             "|---|---|---|---|---|---|"]
     for c in comparisons:
-        lines.append(f"| {c.name} | {c.status} | {c.values} | {c.skipped} | {len(c.differences)} |")
+        lines.append(f"| {c.name} | {c.status} | {c.values} | {c.skipped} | {len(c.differences)} | {c.max_rel:.3g} |")
     total = sum(len(c.differences) for c in comparisons)
     bad = [c for c in comparisons if c.status != "compared"]
     lines.append("")

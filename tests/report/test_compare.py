@@ -37,6 +37,23 @@ def test_a_changed_csv_metric_is_caught_in_the_last_bit():
     assert _one("gain_study.csv", CSV, CSV.replace("rho,", "rho2,")).differences
 
 
+def test_a_relative_tolerance_admits_round_off_only_and_reports_the_largest():
+    """rtol compares results of another machine: 1e-16 relative passes at 1e-9, 1e-4 does not; the
+    largest relative difference is recorded either way (and 0 for identical files)."""
+    near = CSV.replace("0.019745949869960047", "0.019745949869960050")
+    c = compare_text("gain_study.csv", CSV, near, rtol=1e-9)
+    assert c.ok and 0 < c.max_rel < 1e-15
+    far = CSV.replace("0.0163", "0.01630163")
+    c = compare_text("table6.csv", CSV, far, rtol=1e-9)     # (gain_study.csv skips the baseline's row)
+    assert [d.where for d in c.differences] == ["row 2 (tuned-nelder-mead, 1), rmse_x"]
+    assert c.max_rel == pytest.approx(1e-4, rel=1e-3)
+    assert compare_text("gain_study.csv", CSV, CSV).max_rel == 0.0
+    assert "largest relative difference" in format_report([c])
+    for bad in (-1e-3, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="rtol"):
+            compare_text("gain_study.csv", CSV, CSV, rtol=bad)
+
+
 def test_the_nelder_mead_baseline_rows_are_not_compared():
     c = _one("gain_study.csv", CSV, CSV.replace("0.0163", "0.0170").replace("\"(1, 2)\"", "\"(3, 4)\""))
     assert c.ok and c.skipped >= 1
@@ -140,3 +157,9 @@ def test_script_exit_status(tmp_path):
     (new / "table6.csv").write_text(CSV.replace("0.0163", "0.0164"))
     r = run()
     assert r.returncode == 1 and "table6.csv: row 2 (tuned-nelder-mead, 1), rmse_x: '0.0163' -> '0.0164'" in r.stdout
+    r = subprocess.run([sys.executable, str(script), "--results", str(new), "--against", str(ref),
+                        "--files", "table6.csv", "--rtol", "0.01"], capture_output=True, text=True)
+    assert r.returncode == 0 and "0 differences" in r.stdout
+    r = subprocess.run([sys.executable, str(script), "--results", str(new), "--against", str(ref),
+                        "--rtol", "2"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--rtol: expected a relative tolerance in [0, 1)" in r.stderr
