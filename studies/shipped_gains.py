@@ -129,6 +129,24 @@ def sampled_row(rows, problem: SampledProblem, design) -> dict:
     return rows.add(row)
 
 
+#: Windows of the force error's split (s): the approach, the contact onset, loaded contact, the retreat.
+FORCE_WINDOWS = ((0.0, 3.0), (3.0, 3.5), (3.5, 9.0), (9.0, 12.0 + 1e-9))
+
+
+def force_windows(res) -> list:
+    """Where a run's force error is: per :data:`FORCE_WINDOWS`, its share of ``sum e_lambda^2`` and its rms (N)."""
+    t = np.asarray(res.data["t"]).ravel()
+    e = (np.asarray(res.data["lambda_d"]) - np.asarray(res.data["lambda_h"])).ravel()
+    total = float((e ** 2).sum())
+    out = []
+    for a, b in FORCE_WINDOWS:
+        w = (t >= a) & (t < b)
+        sq = float((e[w] ** 2).sum())
+        out.append({"from": a, "to": min(b, 12.0), "share": sq / total if total > 0 else 0.0,
+                    "rms": math.sqrt(sq / w.sum()) if w.any() else math.nan})
+    return out
+
+
 def engine_row(rows, design, mode, condition, cascade: CascadeSettings | None = None) -> dict:
     """One MuJoCo run: ``mode``, the condition, delayed force through the design's filter, 1 kHz (cached);
     the cascade mode with ``cascade`` (default :data:`SHIP_CASCADE`)."""
@@ -144,7 +162,9 @@ def engine_row(rows, design, mode, condition, cascade: CascadeSettings | None = 
         res = EngineLoop(make_controller("robust", design["gains"]), Scenario.paper(condition), opts).run(
             raise_on_failure=False)
     m = res.metrics() if res.duration > 0.5 else {}
+    windows = force_windows(res) if res.failure is None else None
     row = {"key": key, "section": "engine", "design": design["name"], "mode": mode, "condition": condition,
+           "force_windows": windows,
            "arm_pid": list(cascade.arm_pid) if mode == "cascade" else None,
            "failure": res.failure, "duration": res.duration,
            "metrics": {k: float(m[k]) for k in ENGINE_KEYS if k in m}, "wall_s": time.perf_counter() - tic}
@@ -245,6 +265,14 @@ def report(tune, designs, sampled, engine, exp, wall_s, servo=()) -> str:
         L.append(f"| {r['design']} | {r['mode']} | {r['condition']} | {ran} | {_f(m.get('rmse_x'))} / "
                  f"{_f(m.get('rmse_y'))} / {_f(m.get('rmse_z'))} | {_f(m.get('rmse_f'))} | {_f(_tv(m))} | "
                  f"{'yes' if ok else 'no'} |")
+    split = [r for r in engine if r["design"] == "shipped" and r.get("force_windows")]
+    if split:
+        L += ["", "Where the shipped gains' force error is (share of the squared error / rms in the window, N):", "",
+              "| mode | cond. | " + " | ".join(f"{w[0]:g}-{min(w[1], 12.0):g} s" for w in FORCE_WINDOWS) + " |",
+              "|---|---|" + "---|" * len(FORCE_WINDOWS)]
+        for r in split:
+            L.append(f"| {r['mode']} | {r['condition']} | " + " | ".join(
+                f"{100 * w['share']:.0f} % / {_f(w['rms'], '.3g')}" for w in r["force_windows"]) + " |")
     if servo:
         L += ["", "## The arm servo in cascade mode", "",
               "The same runs (cascade, anti-windup on) with three arm joint servos: the robot's default, the one "
