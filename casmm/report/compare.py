@@ -12,7 +12,8 @@ What is *not* compared, and why (:data:`RULES`):
 * wall times, timestamps and rates derived from them (``wall_s``, ``real_time_factor``, keys named
   like ``*timestamp*``/``*_utc``): they measure the machine, not the code;
 * benchmark lines (any Markdown line with ``µs``) and the bookkeeping of resumable studies
-  (``in N s (M runs computed, K reused ...)``, the ``N s`` of a tuning run's wall time);
+  (``in N s (M runs computed, K reused ...)``, the ``N s`` of a tuning run's wall time and the
+  ``N evaluations`` of the gain study's wall-time-budgeted gradient run);
 * the derivative-free (Nelder-Mead) baseline of the gain study: it runs for a fixed *wall time*,
   so its evaluations, gains and metrics depend on the machine's speed. Its rows of
   gain_study.csv (``case == "tuned-nelder-mead"``) and the lines of gain_study.md that come only
@@ -80,7 +81,12 @@ RULES = {
     # per-case sub-step list keeps its other entries; the gradient bullet loses only its wall time
     "gain_study.md": Rules(skip_lines=BENCHMARK_LINES + (r"Nelder-Mead", re.escape(NELDER_MEAD_CASE)),
                            strip=RUN_BOOKKEEPING + (re.escape(NELDER_MEAD_CASE) + r" c\d+: \d+(?:, )?",
-                                                    r"(?<=\)), \d+(?:\.\d+)? s(?=, \d+ evaluations)")),
+                                                    r"(?<=\)), \d+(?:\.\d+)? s(?=, \d+ evaluations)",
+                                                    # the gradient run stops at its 150 s wall-time budget or
+                                                    # at 80 iterations: after convergence, the number of its
+                                                    # evaluations measures the machine (68, 67 and 54 on three
+                                                    # runs with identical gains)
+                                                    r"(?<=s\), )\d+ evaluations")),
 }
 
 _NUMBER = re.compile(r"(?<![A-Za-z_])(?:[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf(?:inity)?|nan)(?![A-Za-z_])",

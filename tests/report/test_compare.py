@@ -102,8 +102,12 @@ def test_gain_study_markdown_drops_only_what_the_baseline_makes():
            .replace("82 s", "95 s").replace("332", "301").replace("4.902", "4.88"))
     assert _one("gain_study.md", ref, new).ok
     assert not _one("gain_study.md", ref, new.replace("tuned-slsqp c1: 1", "tuned-slsqp c1: 2")).ok
-    assert not _one("gain_study.md", ref, new.replace("65 evaluations", "66 evaluations")).ok
+    # the gradient run's evaluation count follows its wall-time budget (68 / 67 / 54 with identical
+    # gains on three machines' runs), so it is bookkeeping; its result is compared
+    assert _one("gain_study.md", ref, new.replace("65 evaluations", "54 evaluations")).ok
     assert not _one("gain_study.md", ref, new.replace("4.625", "4.626")).ok
+    # only the count right after the wall time is dropped: the baseline's own count is not in a kept line
+    assert not _one("gain_study.md", ref, new.replace("exact gradients), 95 s, 65", "exact gradients), 95 s, 65, 7")).ok
 
 
 def _git(repo, *args):
