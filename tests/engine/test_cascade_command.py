@@ -210,6 +210,11 @@ def test_gains_file_section_is_read_and_the_option_wins(tmp_path):
     assert engine.cascade_from_options(args) == CascadeSettings()
     _, args = _args("--mode", "cascade", "--gains", "paper")
     assert engine.cascade_from_options(args) == CascadeSettings()
+    # the arm servo travels with the file, and the command options leave it alone
+    HAND.to_file(g, cascade=CascadeSettings(arm_anti_windup=True, arm_pid=(200.0, 1000.0, 4.24)).to_dict())
+    _, args = _args("--mode", "cascade", "--gains", str(g), "--cascade-command", "limited")
+    assert engine.cascade_from_options(args) == CascadeSettings(command_torque="limited", arm_anti_windup=True,
+                                                                arm_pid=(200.0, 1000.0, 4.24))
 
 
 def test_bad_gains_file_section_is_one_line(tmp_path, capsys):
