@@ -77,24 +77,22 @@ def study(condition: int, horizon: float, intervals: int) -> dict:
     return out
 
 
-def _axes(res) -> tuple[np.ndarray, float]:
-    """RMSE_p per world axis (x, y, z; m) and RMSE_f (N) of a loop run."""
-    e = np.asarray(res.data["X_d"]) - np.asarray(res.data["X_T"])
-    ef = np.asarray(res.data["lambda_d"]).ravel() - np.asarray(res.data["lambda_h"]).ravel()
-    rm = np.sqrt((e ** 2).mean(0))
-    return np.r_[rm[2], rm[0], rm[1]], float(np.sqrt((ef ** 2).mean()))
-
-
 def _sampled(gains, condition, plant="task", null_space="off"):
     """The shipping loop of the study: 1 kHz, force delayed one sample through the hand filter, limits."""
-    from casmm.control.null_space import NullSpaceGains, with_null_space
-
-    ctrl = with_null_space(RobustController(gains), null_space, NullSpaceGains(k_ns=5.0))
+    ctrl = _with_term(gains, null_space)
     lp = SampledLoop(ctrl, Scenario.paper(condition), plant=plant, delay=1, filter_tau=HAND_FILTER_TAU,
                      limits=ActuatorLimits.from_params(), substeps=2 if plant == "joint" else 1)
     res = lp.run(check=False)
-    rm, rf = _axes(res)
-    return {"rmse_p": rm.tolist(), "rmse_f": rf, "diverged_at": res.provenance["diverged_at"]}
+    m = res.metrics(self_motion=False)
+    return {"rmse_p": [m["rmse_x"], m["rmse_y"], m["rmse_z"]], "rmse_f": m["rmse_f"],
+            "diverged_at": res.provenance["diverged_at"]}
+
+
+def _with_term(gains, mode: str):
+    """The robust law with ``gains`` and, unless ``mode`` is off, the recommended null-space term's gains."""
+    from casmm.control.null_space import recommended, with_null_space
+
+    return with_null_space(RobustController(gains), mode, recommended("robust")[1])
 
 
 def law_front(max_evaluations: int = 300) -> dict:
@@ -154,12 +152,10 @@ def _tv_by_time(gains, ends=(1.0, 3.0, 9.0, 12.0)) -> dict:
         from casmm.engine import EngineLoop, EngineOptions
     except ImportError as exc:
         return {"failure": f"not run: {exc}"}
-    from casmm.control.null_space import NullSpaceGains, with_null_space
-
     tv = {}
     for end in ends:
         opts = EngineOptions(mode="torque", force_measurement="delayed", filter_tau=HAND_FILTER_TAU)
-        ctrl = with_null_space(RobustController(gains), "damp", NullSpaceGains(k_ns=5.0))
+        ctrl = _with_term(gains, "damp")
         with np.errstate(all="ignore"):
             # just before the contact switch at 3 s, so that window holds free motion only
             res = EngineLoop(ctrl, Scenario.paper(1), opts).run(duration=end - 1e-2 if end == 3.0 else end,
@@ -175,12 +171,10 @@ def _engine(gains, condition) -> dict:
         from casmm.engine import EngineLoop, EngineOptions
     except ImportError as exc:                       # the optional dependency; the row says why it is missing
         return {"mujoco": {"failure": f"not run: {exc}"}}
-    from casmm.control.null_space import NullSpaceGains, with_null_space
-
     rows = {}
     for ns in ("off", "damp"):
         opts = EngineOptions(mode="torque", force_measurement="delayed", filter_tau=HAND_FILTER_TAU)
-        ctrl = with_null_space(RobustController(gains), ns, NullSpaceGains(k_ns=5.0))
+        ctrl = _with_term(gains, ns)
         with np.errstate(all="ignore"):
             res = EngineLoop(ctrl, Scenario.paper(condition), opts).run(raise_on_failure=False)
         m = res.metrics() if res.duration > 0.5 else {}
