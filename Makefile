@@ -7,6 +7,10 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.casmm-installed
 PYTEST_ARGS ?=
+# make test splits the suite over TEST_WORKERS processes by test file (pytest-xdist --dist loadfile:
+# a file's module fixtures are built once). The compile cache is safe for concurrent processes
+# (casmm/compiled.py: a lock per entry). TEST_WORKERS=0 runs in this process.
+TEST_WORKERS ?= 2
 
 .PHONY: all setup test test-all check-slow reproduce compare bench clean
 
@@ -24,7 +28,7 @@ $(STAMP): pyproject.toml constraints.txt | $(PY)
 setup: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 test-all: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

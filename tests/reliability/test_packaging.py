@@ -95,3 +95,5 @@ def test_mujoco_is_an_extra_that_test_includes():
     # make test / make reproduce install the test extra, hence the engine
     makefile = (ROOT / "Makefile").read_text()
     assert "-e '.[test]'" in makefile
+    # make test's workers need the plugin from the test extra
+    assert "-n $(TEST_WORKERS)" in makefile and any(d.startswith("pytest-xdist") for d in extras["test"])
