@@ -4,7 +4,9 @@
 
 Writes ``gain_study.csv`` (one row per gain set x test condition: all Table 6 metrics, peak
 torque, condition (29), rho, every certificate's validity, eps3 and reason, the simulated
-lim sup against eps3), ``gain_study_pareto.csv`` (certified bound vs effort), ``gain_study.png``
+lim sup against eps3), ``gain_study_pareto.csv`` (certified bound vs effort; ``valid`` = proved by
+:func:`casmm.theory.rigorous.prove_certificates_for_gains`, ``valid_on_estimates`` = the conditions
+hold with the sampled / IPOPT constants), ``gain_study.png``
 and ``gain_study.md``; the tuned gains as ``gain_study_tuned.json``, and the SLSQP ones also as
 the gains file ``tuned_gains.json`` (read by ``casmm simulate --gains`` and the engine study).
 Every output is written atomically. Everything is seeded.
@@ -56,6 +58,7 @@ from casmm.theory import (
     tune_tracking,
     verify,
 )
+from casmm.theory.rigorous import prove_certificates_for_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,12 +66,14 @@ SEED = 20220321
 #: Hand-picked moderate gains: |alpha| >= 1 so sigma > 0, k large enough that k dominates
 #: M_ST (alpha1 + alpha2) on the LTV grid (the linear-exact certificate's linear part decreases).
 MOONSHOT = Gains(k=(300.0, 300.0, 300.0), alpha1=(1.0, 1.0, 1.0), alpha2=(3.0, 3.0, 3.0), K_lambda=(12250.0,))
+#: Boxes per constant of the Pareto points' proofs: studies/proved_bounds.py's budget on the same default region.
+PROOF_BUDGET = 30
 
 FIELDS = ["case", "condition", "k", "alpha1", "alpha2", "K_lambda", "simulation", "substeps", "rmse_x", "rmse_y", "rmse_z",
           "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "peak_tau", "tau0", "condition29",
           "k_required_29", "sigma", "rho_z0", "rho_method", "rho_t", "norm_z0", "lambda1", "lambda2", "Nd_bar",
-          "limsup_u_err"] + [f"{c}_{f}" for c in CERTIFICATES for f in ("valid", "domain_ok", "eps3", "ratio",
-                                                                           "reason")] + ["wall_s"]
+          "limsup_u_err"] + [f"{c}_{f}" for c in CERTIFICATES for f in ("valid", "valid_on_estimates", "domain_ok",
+                                                                           "eps3", "ratio", "reason")] + ["wall_s"]
 
 #: Source whose change invalidates the stored rows (the model, closed loop, theory and this study).
 STAMP_SOURCES = ("casmm/model", "casmm/control", "casmm/scenario", "casmm/params.py", "casmm/loop", "casmm/theory",
@@ -188,7 +193,8 @@ def study_row(case: str, gains: Gains, condition: int, quick: bool) -> dict:
            "substeps": substeps}
     ratios = rep["simulated_ratio_to_eps3"]
     for c, d in rep["certificates"].items():
-        row.update({f"{c}_valid": d["valid"], f"{c}_domain_ok": d["domain_ok"], f"{c}_eps3": d["eps3"],
+        row.update({f"{c}_valid": d["valid"], f"{c}_valid_on_estimates": d["valid_on_estimates"],
+                    f"{c}_domain_ok": d["domain_ok"], f"{c}_eps3": d["eps3"],
                     f"{c}_ratio": ratios.get(c, "") if isinstance(ratios, dict) else "",
                     f"{c}_reason": d["reason"][:200]})
     row["wall_s"] = time.perf_counter() - t0
@@ -206,11 +212,21 @@ def pareto_rows(quick: bool) -> list[dict]:
     res = tune_bound(problem, "analytic", alpha_grid=grid, margin=0.1, seed=SEED, progress=log,
                      time_limit=1e9)
     rows = []
+    # redrawn with proved certificates (issue 15): every point valid on the estimates is proved on the
+    # region of its own run; "valid" is the proof's verdict
+    on_est = [h for h in res.history if h["valid_on_estimates"]]
+    proofs = dict(zip(map(id, on_est), prove_certificates_for_gains(
+        [Gains.from_dict(h["gains"]) for h in on_est], "analytic", Scenario.paper(1), budget=PROOF_BUDGET,
+        progress=log)))
     for h in res.history:
+        pr = proofs.get(id(h))
         rows.append({"certificate": "analytic", "k": h["gains"]["k"][0], "alpha1": h["gains"]["alpha1"],
-                     "alpha2": h["gains"]["alpha2"], "valid": h["valid"], "eps3": h["eps3"], "effort": h["tau0"],
+                     "alpha2": h["gains"]["alpha2"], "valid": bool(pr is not None and pr.rigorous),
+                     "valid_on_estimates": h["valid_on_estimates"], "eps3": h["eps3"], "effort": h["tau0"],
                      "effort_kind": "tau(0) = |B_ST^+ k r(0)| (exact lower bound of the peak torque)",
-                     "peak_tau_sim": h["peak_tau"], "refused": h["refused"][:160]})
+                     "peak_tau_sim": h["peak_tau"], "refused": h["refused"][:160],
+                     "proof": ("proved" if pr.rigorous else "; ".join(pr.failed))[:160] if pr is not None
+                     else "not valid on the estimates"})
     # the moonshot family: k scaled, linear-exact (and sdp)
     for f in ([1.0, 4.0] if quick else [1.0, 2.0, 4.0, 8.0]):
         g = Gains(k=tuple(f * np.asarray(MOONSHOT.k)), alpha1=MOONSHOT.alpha1, alpha2=MOONSHOT.alpha2,
@@ -218,11 +234,20 @@ def pareto_rows(quick: bool) -> list[dict]:
         ev = problem.evaluate(g)
         for name in ("sdp", "linear-exact"):
             c = problem.certify(g, name)
-            rows.append({"certificate": name, "k": g.k[0], "alpha1": g.alpha1, "alpha2": g.alpha2, "valid": c.valid,
-                         "eps3": c.eps3, "effort": ev.get("peak_tau", problem.tau0(g)),
+            rows.append({"certificate": name, "k": g.k[0], "alpha1": g.alpha1, "alpha2": g.alpha2, "valid": c.proved,
+                         "valid_on_estimates": c.valid, "eps3": c.eps3, "effort": ev.get("peak_tau", problem.tau0(g)),
                          "effort_kind": "simulated peak torque" if "peak_tau" in ev else "tau(0)",
-                         "peak_tau_sim": ev.get("peak_tau"), "refused": (ev.get("refused") or c.reason)[:160]})
+                         "peak_tau_sim": ev.get("peak_tau"), "refused": (ev.get("refused") or c.reason)[:160],
+                         # a proof of these needs the sdp witness (casmm verify --certificate-out) or has no
+                         # rigorous check (the funnel); not attempted unless valid on the estimates
+                         "proof": "not valid on the estimates" if not c.valid else
+                         f"not attempted: {name} has no rigorous check over a gain family"})
     return rows
+
+
+def truthy(cell) -> bool:
+    """A boolean cell of a row, as computed (bool) or read back from the CSV store (str)."""
+    return cell in (True, "True")
 
 
 def plot(out: Path, rows: list[dict], pareto: list[dict], reports: dict):
@@ -233,18 +258,23 @@ def plot(out: Path, rows: list[dict], pareto: list[dict], reports: dict):
 
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
     a = ax[0]
-    pts = [p for p in pareto if p["certificate"] == "analytic" and p["valid"] in (True, "True")]
-    if pts:
-        x = [float(p["effort"]) for p in pts]
-        y = [float(p["eps3"]) for p in pts]
-        a.loglog(x, y, "o", label="analytic, valid (RK4 refuses every one at 1 ms)")
-        fr = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pts])
-        a.loglog([p["effort"] for p in fr], [p["eps3"] for p in fr], "-", label="Pareto front")
+    for key, mark, label in (("valid_on_estimates", "o", "analytic, valid on the estimates (not proved)"),
+                             ("valid", "s", "analytic, proved")):
+        pts = [p for p in pareto if p["certificate"] == "analytic" and truthy(p.get(key))]
+        if pts:
+            x = [float(p["effort"]) for p in pts]
+            y = [float(p["eps3"]) for p in pts]
+            a.loglog(x, y, mark, mfc="none" if key != "valid" else None, label=label)
+            fr = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pts])
+            a.loglog([p["effort"] for p in fr], [p["eps3"] for p in fr], "--" if key != "valid" else "-",
+                     label="front on the estimates" if key != "valid" else "proved front")
+    if not any(p["certificate"] == "analytic" and truthy(p.get("valid")) for p in pareto):
+        a.text(0.03, 0.04, "no point proved (gain study, Pareto section)", transform=a.transAxes, fontsize=7)
     paper_peak = [float(r["peak_tau"]) for r in rows if r["case"] == "paper"]
     if paper_peak:
         a.axvline(2 * max(paper_peak), color="r", ls="--", label="2 x paper peak torque")
     a.set_xlabel("effort: tau(0) [N m] (lower bound of the peak)")
-    a.set_ylabel("certified eps3 [m]")
+    a.set_ylabel("eps3 [m] (RK4 refuses every point at 1 ms)")
     a.set_title("certified bound vs effort")
     a.legend(fontsize=7)
     b = ax[1]
@@ -297,19 +327,29 @@ def write_md(out: Path, rows: list[dict], pareto: list[dict], tuned: dict, extra
             L.append(f"* **{r['case']}**: analytic: {r['analytic_reason']}; sdp: {r['sdp_reason']}; "
                      f"linear-exact: {r['linear-exact_reason']}")
     L += ["", "## Certified bound vs effort (Pareto front)", "",
-          "| certificate | k | alpha1 | alpha2 | valid | eps3 (m) | effort (N m) | effort kind | simulation |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "| certificate | k | alpha1 | alpha2 | valid (proved) | valid on estimates | eps3 (m) | effort (N m) | "
+          "effort kind | simulation | proof |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in pareto:
         L.append(f"| {p['certificate']} | {fmt(p['k'])} | {fmt(p['alpha1'], '.3g')} | {fmt(p['alpha2'], '.3g')} | "
-                 f"{p['valid']} | "
-                 f"{fmt(p['eps3'])} | {fmt(p['effort'])} | {p['effort_kind']} | {p['refused'][:90]} |")
-    front = pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pareto
-                          if p["valid"] in (True, "True") and p["effort"] not in ("", None)])
-    L += ["", "Pareto front (valid certificates; `valid` means the conditions hold with the sampled / IPOPT "
-          "estimates of the suprema, lower estimates, so these are *estimated*, none proved: `casmm verify --json` "
-          "lists the proved ones, and results/proved_bounds.md shows that on this default region the proved rho "
-          "and N_d are not finite within the proof's box budget): " + (", ".join(f"({fmt(p['effort'])} N m, {fmt(p['eps3'])} m)"
-                                                          for p in front) or "empty"), ""]
+                 f"{p['valid']} | {p.get('valid_on_estimates', '')} | "
+                 f"{fmt(p['eps3'])} | {fmt(p['effort'])} | {p['effort_kind']} | {p['refused'][:90]} | "
+                 f"{p.get('proof', '')[:110]} |")
+
+    def front_of(key):
+        return pareto_front([{"effort": float(p["effort"]), "eps3": float(p["eps3"])} for p in pareto
+                             if truthy(p.get(key)) and p["effort"] not in ("", None)])
+
+    def points(front):
+        return ", ".join(f"({fmt(p['effort'])} N m, {fmt(p['eps3'])} m)" for p in front) or "empty"
+
+    L += ["", f"Pareto front of the proved certificates (`valid`: proved by ball arithmetic and exact checks on the "
+          f"region of each point's own run, {PROOF_BUDGET} boxes per constant; reason per point in the `proof` "
+          f"column): {points(front_of('valid'))}", "",
+          "Pareto front on the estimates (`valid on estimates`: the conditions hold with the sampled / IPOPT "
+          "estimates of the suprema, lower estimates, so these points are *estimated*, not proved; "
+          "results/proved_bounds.md shows the proved constants on the same default region): "
+          + points(front_of("valid_on_estimates")), ""]
     L += ["## Tracking synthesis (exact gradients vs derivative-free, equal wall time)", ""]
     for k, v in tuned.items():
         m = v.get("metrics", {})

@@ -51,7 +51,8 @@ def _summary(out: dict) -> str:
              f"{out['rho']['where'].get('t', float('nan')):.3f} s",
              "certificates:"]
     for name, c in out["certificates"].items():
-        lines.append(f"  {name:13s} valid={c['valid']!s:5s} rigorous={c.get('rigorous', False)!s:5s} "
+        lines.append(f"  {name:13s} valid={c['valid']!s:5s} on-estimates={c.get('valid_on_estimates', False)!s:5s} "
+                     f"rigorous={c.get('rigorous', False)!s:5s} "
                      f"domain_ok={c['domain_ok']!s:5s} eps1={c['eps1']} "
                      f"eps2={c['eps2']} eps3={c['eps3']}  ({c['reason']})")
     if out["simulation"] != "ok":
@@ -134,13 +135,17 @@ def _run(args) -> int:
     out["gains_provenance"] = prov
     if args.certificate_out:
         out["proved_certificate"] = write_proved_certificate(args, gains, scenario, progress)
-    valid = [name for name, c in out["certificates"].items() if c.get("valid")]
-    out["valid_certificates"] = valid
-    # what a researcher may cite: valid *and* on proved constants (the --certificate-out proof counts)
-    out["proved_certificates"] = [name for name, c in out["certificates"].items() if c.get("valid") and c.get("rigorous")]
+    # "valid" is what a researcher may cite: conditions hold on proved constants (a certificate's
+    # "valid" is already that; the --certificate-out proof counts too). Valid on the sampled / IPOPT
+    # estimates only is listed apart.
+    out["valid_on_estimates_certificates"] = [name for name, c in out["certificates"].items()
+                                              if c.get("valid_on_estimates")]
+    proved = [name for name, c in out["certificates"].items() if c.get("valid") and c.get("rigorous")]
     pc = out.get("proved_certificate")
-    if pc and pc.get("rigorous") and pc.get("valid") and pc.get("name") not in out["proved_certificates"]:
-        out["proved_certificates"].append(pc["name"])
+    if pc and pc.get("rigorous") and pc.get("valid") and pc.get("name") not in proved:
+        proved.append(pc["name"])
+    out["proved_certificates"] = proved
+    out["valid_certificates"] = valid = list(proved)
     if args.json:
         if not args.curves:
             out.pop("curves", None)
@@ -152,7 +157,7 @@ def _run(args) -> int:
             print(f"proved certificate {pcert['name']} (t in {pcert['t_range']}): rigorous={pcert['rigorous']} "
                   f"eps3={pcert['eps3']} -> {pcert['file']}" + "".join(f"\n  failed: {f}" for f in pcert["failed"]))
     if args.require_valid and not valid:
-        print(f"casmm verify: no certificate of {', '.join(certs)} is valid for these gains (--require-valid)",
+        print(f"casmm verify: no certificate of {', '.join(certs)} is valid (proved) for these gains (--require-valid)",
               file=sys.stderr)
         return EXIT_NEGATIVE
     return EXIT_OK
@@ -173,7 +178,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=whole(0, 2**32 - 1), default=0, help="seed of the sampled states (default 0)")
     p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step of the simulation")
     p.add_argument("--require-valid", action="store_true",
-                   help="exit with status 4 when no certificate asked for is valid (for CI gates)")
+                   help="exit with status 4 when no certificate asked for is valid, i.e. proved (for CI gates; "
+                        "valid on the sampled estimates alone does not count; --certificate-out's proof does)")
     p.add_argument("--json", action="store_true", help="print the report as JSON (schema casmm-verify-1)")
     p.add_argument("--curves", action="store_true", help="with --json: include the bound curves")
     p.add_argument("--certificate-out", default=None, metavar="FILE",

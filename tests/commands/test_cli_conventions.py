@@ -138,7 +138,8 @@ def test_every_command_has_json():
 
 
 def test_verify_separates_valid_from_proved(monkeypatch, capsys):
-    """A certificate valid on sampled constants is listed as valid, not as proved; one on proved constants is both."""
+    """A certificate valid on sampled constants is listed as valid on the estimates only; one on proved constants
+    is valid and proved (issue 15: every "valid" a report shows is proved), and --require-valid counts only it."""
     import casmm.theory
     from casmm.theory.certificates.base import Certificate
 
@@ -150,5 +151,16 @@ def test_verify_separates_valid_from_proved(monkeypatch, capsys):
     monkeypatch.setattr(casmm.theory, "verify", fake)
     assert main(["verify", "--certificates", "analytic,sdp", "--json", "--quiet"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["valid_certificates"] == ["analytic", "sdp"] and data["proved_certificates"] == ["sdp"]
-    assert data["certificates"]["analytic"]["rigorous"] is False
+    assert data["valid_certificates"] == data["proved_certificates"] == ["sdp"]
+    assert data["valid_on_estimates_certificates"] == ["analytic", "sdp"]
+    assert data["certificates"]["analytic"]["rigorous"] is False and data["certificates"]["analytic"]["valid"] is False
+    assert main(["verify", "--certificates", "analytic", "--json", "--quiet", "--require-valid"]) == 0
+    capsys.readouterr()
+
+    def sampled_only(gains, scenario, **kw):
+        return {"certificates": {"analytic": Certificate("analytic", True, 0.1, 0.0, 0.2, True,
+                                                         method="optimized").to_dict()}, "curves": []}
+
+    monkeypatch.setattr(casmm.theory, "verify", sampled_only)
+    assert main(["verify", "--certificates", "analytic", "--json", "--quiet", "--require-valid"]) == 4
+    assert "valid (proved)" in capsys.readouterr().err

@@ -62,11 +62,23 @@ class Certificate:
     P: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
+    @property
+    def rigorous(self) -> bool:
+        """The constants it was given are proved (:mod:`casmm.theory.rigorous`, or closed form)."""
+        return self.method == "rigorous"
+
+    @property
+    def proved(self) -> bool:
+        """Its conditions hold *and* on proved constants: what a report may call valid."""
+        return bool(self.valid) and self.rigorous
+
     def to_dict(self, full: bool = False) -> dict:
-        # "valid" = its conditions hold with the constants it was given; "rigorous" = those constants
-        # are proved (casmm.theory.rigorous). Sampled or IPOPT constants are lower estimates of
-        # suprema, so a valid, non-rigorous certificate is "valid if the estimates are right".
-        d = {"valid": bool(self.valid), "rigorous": self.method == "rigorous", "eps1": self.eps1, "eps2": self.eps2, "eps3": self.eps3,
+        # The attribute ``valid`` = its conditions hold with the constants it was given. Sampled or
+        # IPOPT constants are lower estimates of suprema, so that is "valid if the estimates are
+        # right": reports call it ``valid_on_estimates`` and keep the word ``valid`` for ``proved``
+        # (issue 15: every "valid" certificate a report shows is proved).
+        d = {"valid": self.proved, "valid_on_estimates": bool(self.valid), "rigorous": self.rigorous,
+             "eps1": self.eps1, "eps2": self.eps2, "eps3": self.eps3,
              "domain_ok": bool(self.domain_ok), "decay_rate": self.decay, "invariant_radius": self.radius,
              "ball_radius": self.s, "reason": self.reason, "method": self.method,
              "covers_contact": self.covers_contact}

@@ -26,6 +26,7 @@ from casmm.theory.rigorous.certificate import (
     check_certificate,
     prove_certificate,
     prove_certificate_for_gains,
+    prove_certificates_for_gains,
     read_certificate,
     write_certificate,
 )
@@ -60,6 +61,7 @@ __all__ = [
     "pencil_bounds",
     "prove_certificate",
     "prove_certificate_for_gains",
+    "prove_certificates_for_gains",
     "prove_constants",
     "read_certificate",
     "verified_inverse",

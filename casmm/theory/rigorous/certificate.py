@@ -52,6 +52,7 @@ from casmm.theory.rigorous.exact import (
 from casmm.theory.rigorous.intervals import IntervalFunction, ball_bounds
 
 __all__ = [
+    "GAIN_FREE_NAMES",
     "RIGOROUS_NAMES",
     "SCHEMA",
     "RigorousCertificate",
@@ -61,6 +62,8 @@ __all__ = [
     "exact_sdp_lmi",
     "initial_enclosure",
     "prove_certificate",
+    "prove_certificate_for_gains",
+    "prove_certificates_for_gains",
     "read_certificate",
     "write_certificate",
 ]
@@ -498,3 +501,72 @@ def prove_certificate_for_gains(gains: Gains, name: str = "analytic", scenario: 
         region = ConfigurationRegion.from_result(run, scenario=scenario, delta=proof_tube)
     return prove_certificate(gains, name, scenario, region, t_range=t_range, budget=budget, witness=witness,
                              theta2_tube=proof_tube)
+
+
+#: Constants that do not depend on the gains (M_ST and N_d are functions of t and q alone): proved once
+#: per region by :func:`prove_certificates_for_gains`.
+GAIN_FREE_NAMES = ("Nd", "m_hi")
+
+
+def _unbounded(name: str, gains: Gains, scenario: Scenario, unbounded: dict, pc: ProvedConstants) -> RigorousCertificate:
+    """The not-proved result for a gain set whose region has a gain-free constant unbounded within the budget."""
+    init = initial_enclosure(gains, scenario)
+    what = ", ".join(f"{n} (point value {b.lower:.4g}, {b.n_boxes} boxes)" for n, b in unbounded.items())
+    return RigorousCertificate(name=name, valid=False, rigorous=False, eps1=math.inf, eps2=0.0, eps3=math.inf,
+                               s=float(init["norm_z0_upper"]),
+                               constants={"claimed": {n: math.inf for n in unbounded}, "enclosures": pc.to_dict()},
+                               checks={}, failed=[f"gain-free constant not bounded within the box budget on this "
+                                                  f"region: {what}"])
+
+
+def prove_certificates_for_gains(gain_sets, name: str = "analytic", scenario: Scenario | None = None,
+                                 budget: int = 30, progress=None) -> list[RigorousCertificate]:
+    """:func:`prove_certificate_for_gains` for many gain sets, sharing what does not depend on the gains.
+
+    Gain sets whose runs give the same region (e.g. every one that diverges: the paper gains' run)
+    share one proof of :data:`GAIN_FREE_NAMES`. If one of them is not bounded within ``budget``
+    boxes there, no certificate on that region can be proved (each needs every constant finite),
+    so those gain sets get a not-proved result naming it without running their own proofs; the
+    others get their full proof. Used by the gain study to redraw its Pareto front with proved
+    certificates.
+
+    Parameters
+    ----------
+    gain_sets : iterable of Gains
+    name : {"analytic"}
+        The certificate (the sdp proof needs a solver witness per gain set).
+    scenario : Scenario, optional
+        Default test condition 1.
+    budget : int
+        Branch-and-bound boxes per constant.
+    progress : callable, optional
+        Called with one line per proof.
+
+    Returns
+    -------
+    list of RigorousCertificate
+        In the order of ``gain_sets``.
+    """
+    from casmm.theory.runs import run_for_region
+
+    if name != "analytic":
+        raise ConfigError(f"certificate: expected 'analytic' for a proof over many gain sets (sdp needs a "
+                          f"witness per gain set), got {name!r}")
+    scenario = scenario or Scenario.paper(1)
+    shared: dict = {}
+    out = []
+    for i, gains in enumerate(gain_sets):
+        run, diverged = run_for_region(gains, scenario)
+        # the region is the run's: every diverging gain set shares the paper gains' run
+        key = "paper" if diverged else json.dumps(gains.to_dict(), sort_keys=True)
+        region = ConfigurationRegion.from_result(run, scenario=scenario)
+        if key not in shared:
+            pc = prove_constants(gains, scenario, region, names=GAIN_FREE_NAMES, budget=budget)
+            shared[key] = (pc, {n: pc.bounds[n] for n in GAIN_FREE_NAMES if not math.isfinite(pc.bounds[n].upper)})
+        pc, unbounded = shared[key]
+        cert = (_unbounded(name, gains, scenario, unbounded, pc) if unbounded else
+                prove_certificate(gains, name, scenario, region, budget=budget))
+        if progress:
+            progress(f"[{i + 1} gain sets] {name}: rigorous={cert.rigorous} ({'; '.join(cert.failed)[:100]})")
+        out.append(cert)
+    return out

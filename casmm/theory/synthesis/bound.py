@@ -44,7 +44,9 @@ class _History:
         self.rows = []
 
     def record(self, gains, cert, ev, note=""):
-        row = {"gains": gains.to_dict(), "valid": bool(cert.valid) if cert else False,
+        # the search runs on the estimated constants ("valid_on_estimates"); "valid" is proved (issue 15)
+        row = {"gains": gains.to_dict(), "valid_on_estimates": bool(cert.valid) if cert else False,
+               "valid": bool(cert.proved) if cert else False,
                "eps3": cert.eps3 if cert else float("inf"), "reason": cert.reason if cert else note,
                "tau0": ev.get("tau0") if ev else None, "peak_tau": ev.get("peak_tau") if ev else None,
                "refused": ev.get("refused", "") if ev else note}
@@ -122,20 +124,20 @@ def _search_gains(problem, certificate, n_random, rng, max_peak_torque, hist, de
             continue
         cert = problem.certify(gains, certificate)
         hist.record(gains, cert, ev)
-        say(f"[{i}/{len(cands)} gain candidates{_left(deadline)}] candidate {len(hist.rows)}: valid={cert.valid} "
+        say(f"[{i}/{len(cands)} gain candidates{_left(deadline)}] candidate {len(hist.rows)}: valid on estimates={cert.valid} "
             f"eps3={cert.eps3:.3g} ({cert.reason[:80]})")
 
 
 def _bound_result(problem, certificate, history, max_peak_torque, prov, wall) -> TuneResult:
     """The best certified gains within the budget, or the closest point with the reason it fails."""
-    ok = [h for h in history if h["valid"] and h["eps3"] < np.inf and h["peak_tau"] is not None
+    ok = [h for h in history if h["valid_on_estimates"] and h["eps3"] < np.inf and h["peak_tau"] is not None
           and (max_peak_torque is None or h["peak_tau"] <= max_peak_torque) and not h["refused"]]
     if ok:
         best = min(ok, key=lambda h: h["eps3"])
         g = Gains.from_dict(best["gains"])
         return TuneResult(g, best["eps3"], "certified", prov["method"], wall, metrics=problem.evaluate(g),
                           certificate=best, history=history, provenance=prov)
-    certified = [h for h in history if h["valid"]]
+    certified = [h for h in history if h["valid_on_estimates"]]
     if certified:
         # certified, but not trustworthy in simulation (RK4 refused) or over the budget
         closest = min(certified, key=lambda h: h["eps3"])

@@ -38,3 +38,13 @@ def test_decrease_check_refuses_a_certificate_without_a_decrease_condition():
     assert not invalid.valid
     with pytest.raises(ConfigError, match="no bounded domain"):
         decrease_check(invalid, TOY_GAINS, TOY.system(TOY_GAINS))
+
+
+@pytest.mark.parametrize("method, valid", [("optimized", False), ("sampled", False), ("rigorous", True)])
+def test_reports_call_valid_only_what_is_proved(method, valid):
+    """Issue 15: a report's "valid" is proved; the conditions holding on estimated constants is "valid_on_estimates"."""
+    cert = Certificate("analytic", True, 0.1, 0.5, 0.2, True, method=method)
+    d = cert.to_dict()
+    assert (d["valid"], d["valid_on_estimates"], d["rigorous"]) == (valid, True, valid) and cert.proved is valid
+    failed = Certificate.invalid("analytic", "sigma <= 0", method="rigorous").to_dict()
+    assert (failed["valid"], failed["valid_on_estimates"]) == (False, False)

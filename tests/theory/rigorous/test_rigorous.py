@@ -417,3 +417,39 @@ def test_without_python_flint_the_error_names_the_extra(monkeypatch):
         monkeypatch.delitem(sys.modules, name)
     with pytest.raises(MissingDependencyError, match=r"casmm\[rigorous\]"):
         importlib.import_module("casmm.theory.rigorous")
+
+
+# ---------------------------------------------------------------------- many gain sets (the gain study's front)
+def test_gain_sets_on_one_region_share_the_gain_free_proof(monkeypatch):
+    """Two gain sets whose runs diverge share the paper run's region: its gain-free constants (N_d, M_ST) are
+    proved once, and when one is unbounded within the budget neither gain set is proved, with that reason."""
+    import casmm.theory.rigorous.certificate as rc
+
+    calls = []
+    real = rc.prove_constants
+
+    def spy(gains, scenario, region, **kw):
+        calls.append(tuple(kw.get("names", ())))
+        return real(gains, scenario, region, **kw)
+
+    monkeypatch.setattr(rc, "prove_constants", spy)
+    sets = [GAINS, Gains(k=(2e9,) * 3, alpha1=(1.0,) * 3, alpha2=(2.0,) * 3)]
+    certs = rc.prove_certificates_for_gains(sets, budget=2)
+    assert calls == [rc.GAIN_FREE_NAMES]            # one proof, of the gain-free names only
+    for c in certs:
+        assert not c.rigorous and not c.valid and math.isinf(c.eps3)
+        assert c.failed and c.failed[0].startswith("gain-free constant not bounded within the box budget")
+
+
+def test_gain_sets_with_bounded_gain_free_constants_get_their_own_proof(monkeypatch):
+    import casmm.theory.rigorous.certificate as rc
+    from casmm.theory.rigorous.intervals import BnBResult
+
+    finite = BnBResult(upper=10.0, lower=9.0, n_boxes=1, where=[], exhausted=False)
+    monkeypatch.setattr(rc, "prove_constants", lambda *a, **kw: rc.ProvedConstants(
+        bounds={n: finite for n in kw["names"]}, t_range=(0, 1), region={}, digest="", wall_s=0.0))
+    seen = []
+    monkeypatch.setattr(rc, "prove_certificate", lambda gains, name, *a, **kw: seen.append(gains) or "proof")
+    assert rc.prove_certificates_for_gains([GAINS, GAINS], budget=2) == ["proof", "proof"] and seen == [GAINS, GAINS]
+    with pytest.raises(ConfigError, match="certificate: expected 'analytic'"):
+        rc.prove_certificates_for_gains([GAINS], name="sdp")
