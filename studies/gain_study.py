@@ -148,7 +148,10 @@ def tuned_gains(store: RowStore, quick: bool) -> dict:
         if name == "gradient":
             store.add({"key": "tuned-gradient", "data": data[name]})
 
-    limit = 40.0 if quick else 150.0
+    # The full study stops SLSQP by its 80 iterations (or convergence), not by the clock: a wall-time
+    # budget made the tuned gains depend on the machine's speed. The Nelder-Mead baseline still gets
+    # the gradient run's measured wall time (equal time is the comparison; compare skips that row).
+    limit = 40.0 if quick else 1e9
     tune_tracking(RobotProblem(), max_peak_torque=250.0, time_limit=limit, max_iter=3 if quick else 80, seed=SEED,
                   progress=log, on_result=keep, gradient_wall_s=grad["data"]["wall_s"] if grad is not None else None)
     data = {k: data[k] for k in ("gradient", "baseline")}
