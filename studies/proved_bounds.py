@@ -11,7 +11,9 @@ tuned-nelder-mead; test condition 1) writes one row of ``proved_bounds.md``:
   theta_1, theta_2 over its range; fiber dropped), and the **thin tube** the run visits (delta =
   1e-3 rad on all three angles around the gains' own run, also time-varying on theta_2), each with
   its own point lower value, so that the pair brackets the sup over that region;
-* whether the analytic certificate is proved (it needs all of them finite and (29)).
+* whether the analytic certificate is proved (it needs all of them finite and (29));
+* the tightest proved statement (the analytic certificate of k = 1e9 on a 2 ms window around its
+  own Radau run) next to that run: the ratio proved / simulated of ||u_d - u||.
 
 Rows are kept in ``proved_bounds_rows.jsonl`` (:class:`casmm.store.RowStore`, stamped with the
 sources), so a rerun resumes. Reads results/gain_study.csv and results/gain_study_tuned.json.
@@ -38,6 +40,7 @@ from casmm.store import (
 from casmm.theory import ConfigurationRegion
 from casmm.theory.rigorous.certificate import check_analytic, initial_enclosure
 from casmm.theory.rigorous.constants import prove_constants
+from casmm.theory.rigorous.window import window_statement
 from casmm.theory.runs import run_for_region
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,6 +125,56 @@ def study_row(case: str, gains: Gains, results: Path, budget: int, budget_defaul
     return row
 
 
+#: The gains of the tightest proved statement (the analytic certificate closes on a short window only for
+#: gains this stiff: docs/theory.md, section 10) and its window and tube.
+WINDOW_GAINS = Gains(k=(1e9, 1e9, 1e9), alpha1=(1.0, 1.0, 1.0), alpha2=(3.0, 3.0, 3.0), K_lambda=(12250.0,))
+WINDOW, WINDOW_TUBE, WINDOW_BUDGET = 0.002, 1e-4, 30
+MOONSHOT_BOUND = 0.05
+
+
+def window_row() -> dict:
+    """The proved window certificate of :data:`WINDOW_GAINS` next to their own (Radau) run, as a plain dict."""
+    from casmm.theory import RobotProblem
+
+    sc = Scenario.paper(1)
+    w = window_statement(WINDOW_GAINS, sc, window=WINDOW, delta=WINDOW_TUBE, budget=WINDOW_BUDGET)
+    c = w["certificate"]
+    # time for the proved bound eps1 exp(-eps2 t) + eps3 to fall below the moonshot's 5 cm
+    t_moon = (math.log(c.eps1 / (MOONSHOT_BOUND - c.eps3)) / c.eps2 if c.rigorous and c.eps3 < MOONSHOT_BOUND
+              and c.eps2 > 0 else math.inf)
+    return {"key": "window-statement", "gains": WINDOW_GAINS.to_dict(), "window": w["window"], "delta": w["delta"],
+            "budget": WINDOW_BUDGET, "rigorous": bool(c.rigorous), "failed": list(c.failed), "eps1": c.eps1,
+            "eps2": c.eps2, "eps3": c.eps3, "constants": c.constants["claimed"],
+            "u_err_start": float(w["u_err"][0]), "u_err_end": float(w["u_err"][-1]),
+            "bound_start": float(w["bound"][0]), "bound_end": float(w["bound"][-1]), "ratio_min": w["ratio_min"],
+            "ratio_end": w["ratio_end"], "inside": w["inside"], "t_below_moonshot": t_moon,
+            "tau0": float(RobotProblem(scenarios=[sc]).tau0(WINDOW_GAINS))}
+
+
+def window_md(w: dict) -> list[str]:
+    """The section of the tightest proved statement (``window_row``)."""
+    c = w["constants"]
+    return ["", "## The tightest proved statement, next to the simulation of its own gains", "",
+            f"Gains k = {fmt(w['gains']['k'][0])}, alpha1 = {fmt(w['gains']['alpha1'][0])}, alpha2 = "
+            f"{fmt(w['gains']['alpha2'][0])} (every axis); window t in [0, {fmt(w['window'])}] s; tube delta = "
+            f"{fmt(w['delta'])} rad on theta, theta_1, theta_2 around the gains' own run, which RK4 at 1 ms cannot "
+            "simulate (Radau with the simulator's exact Jacobian: `casmm.theory.rigorous.window`); "
+            f"{w['budget']} boxes per constant. Proved constants: rho(s) <= {fmt(c['rho_lin'])} + s "
+            f"{fmt(c['rho_quad'])} / 2, N_d <= {fmt(c['Nd'])}, m_hi <= {fmt(c['m_hi'])}, m_lo >= {fmt(c['m_lo'])}.",
+            "",
+            f"* Analytic certificate proved: **{w['rigorous']}**" + (f" ({'; '.join(w['failed'])})" if w["failed"] else "")
+            + f". *Proved*: ||u_d - u|| <= {fmt(w['eps1'])} exp(-{fmt(w['eps2'])} t) + {fmt(w['eps3'])} m on the "
+            "window, for every motion that stays in the tube.",
+            f"* *Simulated* ||u_d - u||: {fmt(w['u_err_start'])} m at t = 0, {fmt(w['u_err_end'])} m at the window's end "
+            f"(the run stays in the tube: fraction {fmt(w['inside'])}).",
+            f"* **Ratio proved / simulated: {fmt(w['ratio_min'], '.3g')} (smallest over the window), "
+            f"{fmt(w['ratio_end'], '.3g')} at its end.**",
+            f"* Against the moonshot: eps3 = {fmt(w['eps3'])} m is below {MOONSHOT_BOUND:g} m, but the proved bound "
+            f"gets there only after t = {fmt(w['t_below_moonshot'], '.3g')} s, far beyond the {fmt(w['window'])} s the "
+            f"constants are proved on, and the torque at t = 0 alone is |B_ST^+ k r(0)| = {fmt(w['tau0'], '.3g')} N m "
+            "(the moonshot asks <= 250 N m peak)."]
+
+
 def fmt(x, spec=".4g"):
     try:
         x = float(x)
@@ -137,7 +190,8 @@ def _ratio(upper, lower) -> float:
     return upper / lower
 
 
-def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budget_pencil: int = BUDGET_PENCIL) -> None:
+def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budget_pencil: int = BUDGET_PENCIL,
+             window: dict | None = None) -> None:
     """``proved_bounds.md``: the table and the per-constant details."""
     lines = ["# Proved bounds against sampled estimates (issue 15)", "",
              ("Generated by `python studies/proved_bounds.py --out results` (test condition 1; "
@@ -182,6 +236,8 @@ def write_md(out: Path, rows: list[dict], budget: int, budget_default: int, budg
                "No certificate of the gain study is proved")
     lines += ["", ("m_lo is stored as -inf lambda_min (its 'upper' is minus the proved lower bound). rho proved = "
                    f"rho_lin + ||z0|| rho_quad / 2 (Ntil is quadratic in z). {verdict} (docs/theory.md, section 10).")]
+    if window is not None:
+        lines += window_md(window)
     atomic_write_text(out / "proved_bounds.md", "\n".join(lines) + "\n")
 
 
@@ -208,7 +264,11 @@ def main(argv=None) -> int:
             row = study_row(case, gains, ROOT / "results", args.budget, args.budget_default, args.budget_pencil)
             store.add(row)
         rows.append(row)
-    write_md(out, rows, args.budget, args.budget_default, args.budget_pencil)
+    window = store.get("window-statement")
+    if window is None:
+        LOG.info("the window certificate of k = 1e9 next to its own run")
+        window = store.add(window_row())
+    write_md(out, rows, args.budget, args.budget_default, args.budget_pencil, window)
     return 0
 
 

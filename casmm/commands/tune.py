@@ -208,7 +208,7 @@ def _proof_gate(args, best, report: dict, progress) -> str:
     """``--require-certificate NAME``: prove the result's certificate rigorously on the region of its
     own run (:func:`casmm.theory.rigorous.prove_certificate_for_gains`). Returns ``""`` when no proof
     is asked for or the proof holds, else why not; then ``best.status`` says so and the result is
-    infeasible (exit 4, no file without --write-infeasible). A sampled "valid" never passes."""
+    infeasible (exit 4, no file without --write-infeasible). Valid on the estimates alone never passes."""
     name = getattr(args, "require_certificate", None)
     if not name:
         return ""

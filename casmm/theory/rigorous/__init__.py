@@ -8,6 +8,8 @@
 ``constants``   proved upper bounds of rho(s), N_d, lambda2 and a proved lower bound of lambda1 on the region
                 (M_ST's eigenvalues also by the inverse-free pencil of M_j and J_jt: ``pencil_bounds``)
 ``certificate`` the rigorous analytic / sdp checks, the certificate file and its independent checker
+``window``      the tightest proved statement next to the simulation of its own (stiff) gains: a Radau run
+                of the simulator's right-hand side, the certificate proved around it, the ratio of the two
 (docs/theory.md, section 10).
 """
 
