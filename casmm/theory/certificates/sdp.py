@@ -57,8 +57,10 @@ def _sdp_verified(P, gains, rho, m_hi, m_lo, gamma, tau1, tau2, s, xi0, r0, M0, 
     pI = float(np.linalg.eigvalsh(P).min()) >= 1 - LMI_TOL * max(1.0, float(np.abs(P).max()))
     V0 = 0.5 * float(xi0 @ P @ xi0) + 0.5 * float(r0 @ M0 @ r0)
     V_inf = tau2 * Nd ** 2 / gamma
-    R = math.sqrt(2 * max(V0, V_inf) / min(float(np.linalg.eigvalsh(P).min()), m_lo))
-    return bool(lmi and pI), R
+    # an inaccurate solver answer can have P indefinite (seen at k = 1e9): it fails the check, no radius
+    lo = min(float(np.linalg.eigvalsh(P).min()), m_lo)
+    R = math.sqrt(2 * max(V0, V_inf, 0.0) / lo) if lo > 0 else math.inf
+    return bool(lmi and pI and lo > 0), R
 
 
 def certificate_sdp(gains: Gains, curves: BoundCurves, z0: np.ndarray, M0: np.ndarray, n_bisect: int = 10,

@@ -52,3 +52,18 @@ def test_paper_structure_sdp_refuses_when_k_below_rho():
     g = replace(TOY_GAINS, k=(5.0, 5.0, 5.0))            # rho = 6.8 > k: the r-block cannot be negative
     sd = TOY.certify(g, "sdp")
     assert not sd.valid and "k_min" in sd.reason
+
+
+def test_an_indefinite_solver_answer_fails_the_check_instead_of_raising():
+    """A solver's inaccurate P (indefinite; met at k = 1e9 on a proved window) is refused, with no radius."""
+    import math
+
+    from casmm.theory.certificates.sdp import _sdp_verified
+
+    g = Gains(k=(200, 200, 200), alpha1=(1, 1, 1), alpha2=(2, 2, 2), K_lambda=(1,))
+    P = np.eye(6)
+    P[0, 0] = -1e-3
+    ok, R = _sdp_verified(P, g, 5.0, 1.0, 1.0, 0.1, 0.01, 0.01, 2.0, np.ones(6), np.ones(3), np.eye(3), 1.0)
+    assert ok is False and math.isinf(R)
+    ok, R = _sdp_verified(np.eye(6), g, 5.0, 1.0, 1.0, 0.1, 0.01, 0.01, 2.0, np.ones(6), np.ones(3), np.eye(3), 1.0)
+    assert math.isfinite(R) and R > 0
