@@ -37,7 +37,7 @@ from casmm.store import (
     configure_progress_log,
     source_digest,
 )
-from casmm.theory import ConfigurationRegion
+from casmm.theory import ConfigurationRegion, k_required_29
 from casmm.theory.rigorous.certificate import check_analytic, initial_enclosure
 from casmm.theory.rigorous.constants import prove_constants
 from casmm.theory.rigorous.window import window_statement
@@ -142,7 +142,12 @@ def window_row() -> dict:
     # time for the proved bound eps1 exp(-eps2 t) + eps3 to fall below the moonshot's 5 cm
     t_moon = (math.log(c.eps1 / (MOONSHOT_BOUND - c.eps3)) / c.eps2 if c.rigorous and c.eps3 < MOONSHOT_BOUND
               and c.eps2 > 0 else math.inf)
-    return {"key": "window-statement", "gains": WINDOW_GAINS.to_dict(), "window": w["window"], "delta": w["delta"],
+    # the smallest k the window's proved constants accept for these alphas, on the certificate's own ball
+    rho_s = c.constants["claimed"]["rho_lin"] + c.s * c.constants["claimed"]["rho_quad"] / 2
+    k_req = k_required_29(WINDOW_GAINS.alpha1, WINDOW_GAINS.alpha2, rho_s)
+    g_req = Gains(k=(k_req,) * 3, alpha1=WINDOW_GAINS.alpha1, alpha2=WINDOW_GAINS.alpha2, K_lambda=WINDOW_GAINS.K_lambda)
+    return {"key": "window-statement", "gains": WINDOW_GAINS.to_dict(), "ball": c.s, "rho_at_ball": rho_s,
+            "k_required": k_req, "tau0_k_required": float(RobotProblem(scenarios=[sc]).tau0(g_req)), "window": w["window"], "delta": w["delta"],
             "budget": WINDOW_BUDGET, "rigorous": bool(c.rigorous), "failed": list(c.failed), "eps1": c.eps1,
             "eps2": c.eps2, "eps3": c.eps3, "constants": c.constants["claimed"],
             "u_err_start": float(w["u_err"][0]), "u_err_end": float(w["u_err"][-1]),
@@ -172,7 +177,10 @@ def window_md(w: dict) -> list[str]:
             f"* Against the moonshot: eps3 = {fmt(w['eps3'])} m is below {MOONSHOT_BOUND:g} m, but the proved bound "
             f"gets there only after t = {fmt(w['t_below_moonshot'], '.3g')} s, far beyond the {fmt(w['window'])} s the "
             f"constants are proved on, and the torque at t = 0 alone is |B_ST^+ k r(0)| = {fmt(w['tau0'], '.3g')} N m "
-            "(the moonshot asks <= 250 N m peak)."]
+            "(the moonshot asks <= 250 N m peak).",
+            f"* The smallest k these proved constants accept ((29) on the certificate's ball s = {fmt(w['ball'])}, "
+            f"rho(s) <= {fmt(w['rho_at_ball'])}): k >= {fmt(w['k_required'], '.3g')}, with |B_ST^+ k r(0)| = "
+            f"{fmt(w['tau0_k_required'], '.3g')} N m at t = 0."]
 
 
 def fmt(x, spec=".4g"):

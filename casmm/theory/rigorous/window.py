@@ -25,7 +25,7 @@ from casmm.errors import ConfigError
 from casmm.scenario import Scenario
 from casmm.theory.error_model import error_model, gain_inputs
 from casmm.theory.region import ConfigurationRegion
-from casmm.theory.rigorous.certificate import prove_certificate
+from casmm.theory.rigorous.certificate import initial_enclosure, prove_certificate
 
 __all__ = ["stiff_run", "window_statement"]
 
@@ -104,8 +104,6 @@ def window_statement(gains: Gains, scenario: Scenario | None = None, window: flo
         ``ratio_min`` / ``ratio_end`` (bound / simulated: the smallest over the window, and at its
         end), ``inside`` (fraction of the run's samples in the tube: 1 by construction, checked).
     """
-    from casmm.theory.rigorous.certificate import initial_enclosure
-
     scenario = scenario or Scenario.paper(1)
     run = stiff_run(gains, scenario, 1.5 * window)
     region = ConfigurationRegion(t=run["t"], q=run["q"], delta=delta, theta2_margin=delta,
