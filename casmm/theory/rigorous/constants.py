@@ -394,14 +394,18 @@ class ProvedConstants:
         return max(1.0, self.m_hi) / 2
 
     def to_dict(self) -> dict:
+        d = {"bounds": {k: v.to_dict() for k, v in self.bounds.items()}, "t_range": list(self.t_range),
+             "region": self.region, "expressions_digest": self.digest, "wall_s": self.wall_s}
         # a proof of some of the names (prove_constants(names=...)) reports the derived bounds it has
-        derived = {"lambda1_lower": ("m_lo", lambda: self.lambda1), "lambda2_upper": ("m_hi", lambda: self.lambda2),
-                   "m_lo_lower": ("m_lo", lambda: self.m_lo), "Nd_upper": ("Nd", lambda: self.Nd)}
-        return {"bounds": {k: v.to_dict() for k, v in self.bounds.items()}, "t_range": list(self.t_range),
-                "region": self.region, "expressions_digest": self.digest, "wall_s": self.wall_s,
-                **{k: f() for k, (need, f) in derived.items() if need in self.bounds},
-                "rho": "rho(s) <= rho_lin + s rho_quad / 2",
-                "relaxation": "fiber constraint dropped; theta_2 over its whole range; tube hull per time box"}
+        if "m_lo" in self.bounds:
+            d.update(lambda1_lower=self.lambda1, m_lo_lower=self.m_lo)
+        if "m_hi" in self.bounds:
+            d["lambda2_upper"] = self.lambda2
+        if "Nd" in self.bounds:
+            d["Nd_upper"] = self.Nd
+        d.update(rho="rho(s) <= rho_lin + s rho_quad / 2",
+                 relaxation="fiber constraint dropped; theta_2 over its whole range; tube hull per time box")
+        return d
 
 
 def prove_constants(gains: Gains, scenario: Scenario, region: ConfigurationRegion, names=PROVED_NAMES,

@@ -23,9 +23,10 @@ import numpy as np
 from casmm.control.gains import Gains
 from casmm.errors import ConfigError
 from casmm.scenario import Scenario
+from casmm.theory.certificates.base import xi_blocks
 from casmm.theory.error_model import error_model, gain_inputs
 from casmm.theory.region import ConfigurationRegion
-from casmm.theory.rigorous.certificate import initial_enclosure, prove_certificate
+from casmm.theory.rigorous.certificate import prove_certificate
 
 __all__ = ["stiff_run", "window_statement"]
 
@@ -79,13 +80,13 @@ def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) 
     em = error_model(scenario)
     g, p, _ = gain_inputs(gains, None, scenario)
     npl = loop.plant.n_x
-    a1 = np.asarray(gains.alpha1, float)
+    Cu = xi_blocks(gains)[3]                                        # u_d - u = Cu xi
     qs, err = [], []
     for t, x in zip(ts, xs):
         q, nu = (np.asarray(v).ravel() for v in loop.plant.measure(x[:npl], p))
         z = np.asarray(em.z_of_state(t, q, nu, x[npl:npl + 3], g, p)).ravel()
         qs.append(q)
-        err.append(float(np.linalg.norm(z[3:6] - a1 * z[:3])))     # u_d - u = e0' = e1 - a1 e0
+        err.append(float(np.linalg.norm(Cu @ z[:6])))
     return {"t": ts, "x": xs, "q": np.asarray(qs), "u_err": np.asarray(err), "n_rhs": int(sol.nfev)}
 
 
@@ -114,7 +115,6 @@ def window_statement(gains: Gains, scenario: Scenario | None = None, window: flo
     t, err = run["t"][on], run["u_err"][on]
     bound = (cert.eps1 * np.exp(-cert.eps2 * t) + cert.eps3) if cert.rigorous else np.full(t.size, np.inf)
     inside = float(np.mean(region.inside(run["q"][on].T, t)))
-    init = initial_enclosure(gains, scenario)
     return {"certificate": cert, "t": t, "u_err": err, "bound": bound, "ratio_min": float(np.min(bound / err)),
             "ratio_end": float(bound[-1] / err[-1]), "inside": inside, "window": float(window), "delta": float(delta),
-            "norm_z0_upper": init["norm_z0_upper"], "n_rhs": run["n_rhs"]}
+            "n_rhs": run["n_rhs"]}
