@@ -26,6 +26,7 @@ from casmm.commands import (
     check_certificate,
     engine,
     export,
+    init,
     report,
     reproduce,
     simulate,
@@ -61,7 +62,7 @@ __all__ = [
 ]
 
 #: The sub-command modules, in the order of ``casmm --help``.
-COMMANDS = (report, reproduce, simulate, sweep, engine, export, verify, check_certificate, tune, bench)
+COMMANDS = (init, report, reproduce, simulate, sweep, engine, export, verify, check_certificate, tune, bench)
 
 #: Exception type -> exit status, most specific first (the first match wins). FloatingPointError
 #: covers DivergenceError (a CasmmError too, hence before it) and NumPy's errstate errors.

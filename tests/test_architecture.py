@@ -22,6 +22,7 @@ LAYERS = (
     ("control", {"control"}),
     ("loop", {"loop"}),
     ("engine | export | theory", {"engine", "export", "theory"}),
+    ("design", {"design"}),
     ("sweep", {"sweep"}),
     ("report", {"report"}),
     ("commands/cli", {"commands", "cli", "__main__"}),

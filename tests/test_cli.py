@@ -8,6 +8,7 @@ import pytest
 
 from casmm import __version__
 from casmm.cli import main
+from casmm.control.gains import Gains
 from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
 
@@ -22,7 +23,10 @@ def test_simulate_json_has_the_contract_keys(capsys):
     assert main(["simulate", "--controller", "robust", "--condition", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert (data.pop("schema"), data.pop("casmm_version")) == ("casmm-simulate-1", __version__)
+    run = data.pop("run")     # what produced the numbers (docs/cli.md, "JSON")
     assert list(data) == list(METRIC_KEYS) + list(SELF_MOTION_KEYS)   # today's keys in their order, then the new
+    assert run["design"]["name"] == "paper" and run["scenario"]["name"] == "paper-1" and run["backend"] == "vm"
+    assert run["gains"] == Gains.paper().to_dict() and run["n_steps"] == 12000 and run["loop"] == "continuous"
     assert data["max_force_err"] < 0.017
     # the paper's plant (14) has no null space: the joint rates never leave the row space of J_jt (round-off)
     assert data["max_null_speed"] < 1e-10 and 3.0 < data["heading_range"] < 3.5
@@ -30,7 +34,7 @@ def test_simulate_json_has_the_contract_keys(capsys):
 
 @pytest.mark.parametrize("argv,match", [
     (["simulate", "--controller", "pid"], "invalid choice: 'pid'"),
-    (["simulate", "--condition", "3"], "invalid choice: '3'"),
+    (["simulate", "--condition", "3"], "--condition 3: 3 is not one of the design's conditions 1..2"),
     (["simulate", "--plant", "rigid"], "invalid choice: 'rigid'"),
     (["simulate", "--gains", "/nonexistent/g.json"], "not found"),
     (["simulate", "--substeps", "0"], "argument --substeps: expected an integer in [1, 100], got '0'"),
@@ -87,6 +91,7 @@ def _simulate_json(capsys, *argv):
     assert main(["simulate", "--plant", "joint", "--json", *argv]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data.pop("schema") == "casmm-simulate-1" and data.pop("casmm_version") == __version__
+    data.pop("run")
     return data
 
 
@@ -127,7 +132,7 @@ def test_commands_are_listed_in_help_order():
     from casmm.cli import COMMANDS, build_parser, command_name
 
     names = [command_name(m) for m in COMMANDS]
-    assert names == ["report", "reproduce", "simulate", "sweep", "engine", "export", "verify", "check-certificate",
+    assert names == ["init", "report", "reproduce", "simulate", "sweep", "engine", "export", "verify", "check-certificate",
                      "tune", "bench"]
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == names

@@ -27,6 +27,9 @@ __all__ = [
     "EXIT_OK",
     "MAX_PATH_COMPONENT",
     "add_condition_option",
+    "add_design_option",
+    "design_from_options",
+    "design_provenance",
     "add_gains_option",
     "add_null_space_option",
     "gains_from_option",
@@ -230,8 +233,10 @@ def add_gains_option(p, help: str, default: str | None = None) -> None:
 
 
 def add_condition_option(p, help: str) -> None:
-    """Add ``--condition {0,1,2}`` (default 1; turned into a scenario by :func:`scenario_for_condition`)."""
-    p.add_argument("--condition", default="1", choices=list(CONDITION_CHOICES), help=help)
+    """Add ``--condition`` (default 1; a condition of the design by number or name, 0 for none; turned
+    into a scenario by :func:`scenario_for_condition`)."""
+    p.add_argument("--condition", default="1", metavar="C", type=path_arg("a condition number or name"),
+                   help=help + " (with --design: the design's conditions by number or name)")
 
 
 def gains_from_option(spec: str | None, controller: str = "robust"):
@@ -259,11 +264,87 @@ def gains_from_option(spec: str | None, controller: str = "robust"):
     return gains, {"source": spec, **prov}
 
 
-def scenario_for_condition(condition: str):
-    """The scenario of a ``--condition`` value: ``"0"`` nominal, ``"1"``/``"2"`` :meth:`Scenario.paper`."""
-    from casmm.scenario import Scenario
+def scenario_for_condition(condition: str, design=None):
+    """The scenario of a ``--condition`` value on ``design`` (default the paper preset): ``"0"`` undisturbed,
+    else the design's condition by number or name (:meth:`casmm.design.Design.scenario`); for the
+    paper preset ``"1"``/``"2"`` are :meth:`Scenario.paper` itself.
 
-    return Scenario.nominal() if condition == "0" else Scenario.paper(int(condition))
+    Raises
+    ------
+    CliError
+        A condition the design does not have (one line listing those it has).
+    """
+    from casmm.design import Design
+
+    try:
+        return (design or Design.paper()).scenario(condition)
+    except ConfigError as exc:
+        raise CliError(f"--condition {condition}: {str(exc).splitlines()[0].removeprefix('condition: ')}") from None
+
+
+def add_design_option(p) -> None:
+    """Add ``--design FILE|paper`` (read by :func:`design_from_options`)."""
+    p.add_argument("--design", metavar="FILE", default=None, type=path_arg("a design file or 'paper'"),
+                   help="the robot, surface, trajectory, conditions, sensor and limits (a casmm design file, "
+                        "`casmm init FILE`; docs/your-robot.md) or 'paper'. Default: the paper preset, with "
+                        "the --gains file's sensor and limits if it records them. Options given here override "
+                        "the file, and the output says so")
+
+
+def design_from_options(args, gains_provenance: dict | None = None, warn=None):
+    """``(design, notes)``: the ``--design`` of ``args`` with what a gains file was tuned for.
+
+    Order (later wins): the paper preset, or the ``--design`` file; without ``--design``, the gains
+    file's ``"sensor"`` and ``"limits"`` sections (what the gains were tuned and checked with: a gain
+    set used without them would run on another sensor silently); the command's own options (applied
+    by the command, which adds its own notes). A gains file that records another design's digest
+    prints a one-line warning through ``warn`` (docs/your-robot.md, "Gains and designs"): it is
+    allowed, since checking a gain set on another robot is a use, but never silent.
+
+    Raises
+    ------
+    CliError
+        An unreadable design file or bad gains-file section (one line).
+    """
+    from dataclasses import replace
+
+    from casmm.design import Design, Sensor, resolve_design
+    from casmm.loop.sampled import ActuatorLimits
+
+    notes = []
+    try:
+        design = resolve_design(args.design) if getattr(args, "design", None) else Design.paper()
+    except ConfigError as exc:
+        raise CliError(str(exc).strip().splitlines()[0]) from None
+    if getattr(args, "design", None) is None:
+        design = replace(design, source="preset paper (no --design)")
+    prov = gains_provenance or {}
+    src = prov.get("source", "the gains file")
+    recorded = prov.get("design")
+    if isinstance(recorded, dict) and recorded.get("digest") and recorded["digest"] != design.digest and warn:
+        warn(f"warning: {src} was tuned for design {recorded.get('name')!r} ({recorded['digest']}); this run uses "
+             f"design {design.name!r} ({design.digest})")
+    if getattr(args, "design", None) is None:
+        try:
+            if isinstance(prov.get("sensor"), dict):
+                from casmm.control.gains import SensorModel
+
+                sm = SensorModel.from_dict(prov["sensor"], f"gains file {src}: sensor")
+                design = replace(design, sensor=Sensor(rate=sm.rate, delay=sm.delay, filter_tau=sm.filter_tau,
+                                                       noise_std=sm.noise_std), source=design.source)
+                notes.append(f"sensor from {src}: {sm.rate:g} Hz, delay {sm.delay}, filter_tau {sm.filter_tau}")
+            if isinstance(prov.get("limits"), dict):
+                lim = ActuatorLimits.from_dict(prov["limits"])
+                design = replace(design, limits=ActuatorLimits.from_params(design.robot, lim.tau_max, lim.mu))
+                notes.append(f"limits from {src}: " + "/".join(f"{v:g}" for v in lim.tau_max) + " N m")
+        except ConfigError as exc:
+            raise CliError(str(exc).strip().splitlines()[0]) from None
+    return design, notes
+
+
+def design_provenance(design, notes=(), **extra) -> dict:
+    """What a command's JSON records of its run: the design, the notes (overrides, sources) and ``extra``."""
+    return {"design": design.record(), **extra, "notes": list(notes)}
 
 
 def progress_printer(command: str, quiet: bool):

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from casmm.commands._common import (
     add_condition_option,
+    add_design_option,
+    design_from_options,
+    design_provenance,
+    print_json,
     add_gains_option,
     add_null_space_option,
     gains_from_option,
@@ -35,24 +39,30 @@ def add_parser(sub) -> None:
     p.add_argument("--contact", default="scheduled", choices=list(SIM_CONTACTS),
                    help="scheduled: bilateral contact on [T1, T2) as the paper; unilateral: contact when the tip "
                         "reaches the wall, released when the wall would pull")
-    p.add_argument("--force-measurement", default="algebraic", choices=list(FORCE_MEASUREMENTS),
-                   help="algebraic: the force loop solved exactly; delayed: one-step-old force; filtered: "
-                        "first-order sensor")
+    p.add_argument("--force-measurement", default=None, choices=list(FORCE_MEASUREMENTS),
+                   help="continuous loop: algebraic = the force loop solved exactly; delayed = one-step-old force; "
+                        "filtered = first-order sensor. Default: the design's sensor (the paper: algebraic)")
+    p.add_argument("--loop", default=None, choices=["continuous", "sampled"],
+                   help="continuous: the paper's loop (ideal sensor and actuators); sampled: ZOH torque, the "
+                        "design's sensor delay, filter and noise, and its torque limits. Default: continuous when "
+                        "the design's sensor is one it models (delay 0, or 1 without filter, no noise), else sampled")
     add_gains_option(p, "JSON gains file (as written by `casmm tune` or Gains.to_file); default: Table 5 "
                         "(robust) or docs/control.md defaults (model-based)")
     add_null_space_option(p)
     p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step (default 1, at most 100)")
     p.add_argument("--backend", default="vm", choices=list(BACKENDS),
                    help="vm: CasADi virtual machine; compiled: generated C (needs a C compiler)")
-    p.add_argument("--surface", default="plane", choices=["plane", "tilted", "cylinder"],
-                   help="the wall: plane = the paper's x = 2; tilted / cylinder = the model's tilted plane and "
-                        "cylinder with Table 3 fitted onto them (casmm.scenario.sets, docs/control.md)")
+    p.add_argument("--surface", default=None, choices=["plane", "tilted", "cylinder"],
+                   help="override the design's wall: plane = the paper's x = 2; tilted / cylinder = the model's "
+                        "tilted plane and cylinder with the task fitted onto them (casmm.scenario.sets)")
+    add_design_option(p)
     p.add_argument("--replay", nargs=2, metavar=("DIR", "ID"), default=None,
                    help="rerun sample ID (its index) of the sweep in DIR exactly as `casmm sweep` ran it (the spec in "
                         "DIR defines the run; the loop options here are ignored) and print the sweep's metrics and "
                         "whether they equal the store's row bit for bit (docs/sweep.md)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (the Table 6 keys, "
-                                                       "then heading_range and max_null_speed; schema "
+                                                       "then heading_range and max_null_speed, then \"run\": the "
+                                                       "design, gains, scenario, loop, backend and horizon; schema "
                                                        "casmm-simulate-1, docs/cli.md)")
     p.set_defaults(func=_run)
 
@@ -60,25 +70,104 @@ def add_parser(sub) -> None:
 def _run(args) -> int:
     if args.replay is not None:
         return _replay(args)
+    import sys
+
     from casmm.control import make_controller
-    from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS, ClosedLoop, SimOptions
+    from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
-    gains, _ = gains_from_option(args.gains, args.controller)
-    scenario = scenario_for_condition(args.condition)
-    if args.surface != "plane":
-        from casmm.scenario.sets import scenario_on
-
-        scenario = scenario_on(scenario, args.surface)
+    gains, gprov = gains_from_option(args.gains, args.controller)
+    design, notes = design_from_options(args, gprov, warn=lambda m: print(f"casmm simulate: {m}", file=sys.stderr))
+    design, more = apply_overrides(design, args)
+    notes += more
+    scenario = scenario_for_condition(args.condition, design)
     controller = with_null_space_option(make_controller(args.controller, gains), args, args.gains, scenario)
-    opts = SimOptions(plant=args.plant, contact=args.contact, force_measurement=args.force_measurement,
-                      substeps=args.substeps)
-    loop = ClosedLoop(controller, scenario, opts)
+    if args.null_space is None and args.gains is None and design.null_space != "off":
+        from casmm.control.null_space import with_null_space
+
+        controller = with_null_space(controller, design.null_space, design.null_space_gains)
+    loop_kind, run = run_design(design, controller, scenario, args, notes)
     try:
-        res = loop.run(args.backend)
+        res = run()
     except FloatingPointError as exc:  # NumPy's as well as casmm's: exit status 3 (casmm.cli.EXIT_CODES)
         raise exc if isinstance(exc, DivergenceError) else DivergenceError(str(exc)) from None
-    print_metrics(res.metrics(), METRIC_KEYS + SELF_MOTION_KEYS, args.json, schema="casmm-simulate-1")
+    metrics = res.metrics()
+    keys = list(METRIC_KEYS) + list(SELF_MOTION_KEYS)
+    record = design_provenance(design, notes, gains=controller.gains.to_dict(), controller=controller.name,
+                               scenario=scenario.to_dict(), loop=loop_kind, backend=args.backend,
+                               plant=args.plant, n_steps=scenario.n_steps, horizon_s=scenario.n_steps * scenario.dt,
+                               limits_applied=loop_kind == "sampled" and design.limits is not None)
+    if args.json:
+        print_json({**{k: metrics[k] for k in keys}, "run": record}, "casmm-simulate-1")
+        return 0
+    print(design.summary())
+    print(f"{loop_kind} loop, {args.plant} plant, backend {args.backend}, scenario {scenario.name}, "
+          f"{scenario.n_steps} samples = {scenario.n_steps * scenario.dt:g} s")
+    for n in notes:
+        print(f"note: {n}")
+    print_metrics(metrics, keys, False)
     return 0
+
+
+def apply_overrides(design, args):
+    """``(design, notes)`` with the command's ``--surface`` applied over the design (the note says so)."""
+    notes = []
+    if getattr(args, "surface", None) is not None:
+        from casmm.design.design import surface_to_dict
+        from casmm.scenario.sets import surface_preset
+
+        surf = surface_preset(args.surface)
+        if surf != design.surface:
+            from dataclasses import replace
+
+            from casmm.design import table3_on
+            from casmm.scenario.waypoints import WaypointTrajectory
+
+            tr = design.trajectory
+            traj = replace(tr, surface=surf) if isinstance(tr, WaypointTrajectory) else table3_on(surf, tr.T1, tr.T2,
+                                                                                                  tr.T3)
+            notes.append(f"--surface {args.surface} overrides the design's surface {surface_to_dict(design.surface)}")
+            design = replace(design, surface=surf, trajectory=traj)
+    return design, notes
+
+
+def run_design(design, controller, scenario, args, notes):
+    """``(loop kind, run())``: the loop the design and ``--loop`` select (module docstring of
+    :mod:`casmm.design.design`, "Which loop models what") and a call that runs it."""
+    from casmm.errors import CliError, ConfigError
+    from casmm.loop import ClosedLoop
+
+    kind = args.loop or ("continuous" if design.sensor.ideal or args.force_measurement else "sampled")
+    if kind == "continuous":
+        try:
+            opts = design.continuous_options(args.plant, args.contact, args.substeps)
+        except ConfigError as exc:
+            if args.force_measurement is None:
+                raise CliError(f"--loop continuous: {str(exc).splitlines()[0]}") from None
+            opts = None
+        if args.force_measurement is not None:
+            from dataclasses import replace as _replace
+
+            from casmm.loop import SimOptions
+
+            base = opts or SimOptions(plant=args.plant, contact=args.contact, substeps=args.substeps)
+            if args.force_measurement != base.force_measurement:
+                notes.append(f"--force-measurement {args.force_measurement} overrides the design's sensor "
+                             f"({base.force_measurement})")
+            opts = _replace(base, force_measurement=args.force_measurement)
+        if design.limits is not None:
+            notes.append("limits not applied: the continuous loop has ideal actuators (the design's limits "
+                         "act in --loop sampled, casmm engine and casmm export)")
+        loop = ClosedLoop(controller, scenario, opts, params=design.robot)
+        return kind, lambda: loop.run(args.backend)
+    if args.force_measurement is not None:
+        raise CliError("--force-measurement: does not apply to --loop sampled (the design's [sensor] sets it)")
+    if args.contact != "scheduled":
+        raise CliError(f"--contact {args.contact}: the sampled loop here runs the scheduled contact only")
+    try:
+        loop = design.sampled_loop(controller, scenario, plant=args.plant, substeps=args.substeps)
+    except ConfigError as exc:
+        raise CliError(f"--loop sampled: {str(exc).splitlines()[0]}") from None
+    return kind, lambda: loop.run(args.backend, **design.sampled_run_kwargs())
 
 
 def _replay(args) -> int:

@@ -80,7 +80,9 @@ class TiltedPlane(Surface):
         nrm = math.sqrt(sum(float(c) * float(c) for c in normal))
         if not nrm > 0:
             raise ConfigError("TiltedPlane.normal: must be non-zero")
-        n = tuple(float(c) / nrm for c in normal)
+        # a normal already of unit length (a design file written from a TiltedPlane) is kept as given:
+        # dividing again by a norm 1 +- 1 ulp would move its last bits and the design's digest
+        n = tuple(float(c) for c in normal) if abs(nrm - 1.0) <= 1e-15 else tuple(float(c) / nrm for c in normal)
         if abs(n[0]) < 1e-6:
             raise ConfigError("TiltedPlane.normal: x-component must be non-zero so x_e = Omega(y_e, z_e) "
                              "exists (Assumption 5)")
