@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from casmm.commands._common import (
+    add_design_option,
+    design_from_options,
+    design_provenance,
+    print_json,
     add_condition_option,
     add_gains_option,
     add_null_space_option,
@@ -42,15 +46,17 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=real(0, unit="seconds"), default=None, metavar="S",
                    help="simulated seconds (default: the scenario's 12 s); refused when the logs would exceed "
                         f"{MAX_LOG_BYTES >> 30} GiB (~1500 s at 1 kHz)")
-    p.add_argument("--force-measurement", default="algebraic", choices=["algebraic", "delayed"],
+    add_design_option(p)
+    p.add_argument("--force-measurement", default=None, choices=["algebraic", "delayed"],
                    help="algebraic: the force loop solved within each step, as the paper's Simulink model and "
                         "`casmm simulate`; delayed: the controller sees the previous step's contact force "
-                        "(a sampled sensor)")
+                        "(a sampled sensor). Default: the design's sensor (the paper: algebraic)")
     p.add_argument("--filter-tau", type=real(0, 1, unit="s"), default=None, metavar="S",
                    help="delayed: first-order force filter time constant (s) in the controller; default the "
                         "--gains file's \"sensor\" section (casmm tune --loop sampled), else none")
-    p.add_argument("--control-rate", type=whole(1000, 100_000), default=1000, metavar="HZ",
-                   help="controller rate in Hz, a multiple of 1000 (default 1000; the engine steps at this rate)")
+    p.add_argument("--control-rate", type=whole(1000, 100_000), default=None, metavar="HZ",
+                   help="controller rate in Hz, a multiple of 1000 (default the design's, 1000 for the paper; the "
+                        "engine steps at this rate)")
     p.add_argument("--half-linear-command", action="store_true",
                    help="cascade mode: halve the linear velocity command as the paper's Gazebo study did")
     p.add_argument("--cascade-command", default=None, choices=["commanded", "limited"],
@@ -117,7 +123,7 @@ def _filter_tau(args):
         raise CliError(str(exc).splitlines()[0]) from None
     if sensor is None:
         return None
-    if sensor.rate != args.control_rate:
+    if sensor.rate != (args.control_rate or 1000):
         print(f"casmm engine: note: {args.gains} assumes a {sensor.rate:g} Hz control rate, running at "
               f"{args.control_rate} Hz", file=sys.stderr)
     return sensor.filter_tau
@@ -163,6 +169,12 @@ def cascade_from_options(args):
 
 
 def _run(args) -> int:
+    if args.design is not None:
+        return _run_design(args)
+    if args.force_measurement is None:
+        args.force_measurement = "algebraic"
+    if args.control_rate is None:
+        args.control_rate = 1000
     if args.control_rate % 1000:
         raise CliError(f"--control-rate: expected a positive multiple of 1000 Hz, got {args.control_rate}")
     if args.mode != "cascade":
@@ -195,7 +207,93 @@ def _run(args) -> int:
     except EngineDiverged as exc:   # a numerical failure: exit status 3 (casmm.cli.EXIT_CODES)
         raise EngineDiverged(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)",
                              exc.result) from None
+    from casmm.design import Design
+
+    _print(args, res, Design.paper(), [], controller, scenario, opts)
+    return 0
+
+
+def _print(args, res, design, notes, controller, scenario, opts) -> None:
+    """The metrics (table or JSON) with what produced them (``"run"``: design, gains, scenario, options)."""
+    from casmm.engine.loop import ENGINE_METRIC_KEYS
+    from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
+
     m = res.metrics()
-    print_metrics(m, tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS + tuple(SELF_MOTION_KEYS), args.json,
-                  schema="casmm-engine-1")
+    keys = tuple(METRIC_KEYS) + ENGINE_METRIC_KEYS + tuple(SELF_MOTION_KEYS)
+    duration = scenario.trajectory.T3 if args.duration is None else args.duration
+    record = design_provenance(design, notes, gains=controller.gains.to_dict(), controller=controller.name,
+                               scenario=scenario.to_dict(), backend="mujoco", options=opts.describe(),
+                               horizon_s=duration)
+    if args.json:
+        print_json({**{k: m[k] for k in keys}, "run": record}, "casmm-engine-1")
+        return
+    print(design.summary())
+    print(f"MuJoCo {opts.mode} mode, {opts.force_measurement} force, scenario {scenario.name}, {duration:g} s")
+    for n in notes:
+        print(f"note: {n}")
+    print_metrics(m, keys, False)
+
+
+def _run_design(args) -> int:
+    """``casmm engine --design FILE``: the design's robot (scene and controller model), surface, task, sensor,
+    limits and cascade settings; the command's options override them (the output says so)."""
+    import sys
+    from dataclasses import replace
+
+    from casmm.control import make_controller
+    from casmm.control.null_space import with_null_space
+    from casmm.engine.loop import EngineLoop
+    from casmm.errors import ConfigError
+
+    check_resources(args.duration, args.control_rate or 1000)
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise CliError("the engine needs MuJoCo, which is not installed: pip install mujoco") from None
+    gains, gprov = gains_from_option(args.gains, "robust")
+    design, notes = design_from_options(args, gprov, warn=lambda m: print(f"casmm engine: {m}", file=sys.stderr))
+    if args.control_rate is not None and args.control_rate != design.sensor.rate:
+        raise CliError(f"--control-rate {args.control_rate}: the design's control rate is {design.sensor.rate:g} Hz "
+                       "(its [sensor] rate); change it there")
+    if design.sensor.rate % 1000:
+        raise CliError(f"--design: the engine runs at whole kHz; the design's rate is {design.sensor.rate:g} Hz")
+    scenario = scenario_for_condition(args.condition, design)
+    controller = with_null_space_option(make_controller("robust", gains), args, args.gains, scenario)
+    if args.null_space is None and design.null_space != "off" and controller.name == "robust":
+        controller = with_null_space(controller, design.null_space, design.null_space_gains)
+    try:
+        opts = design.engine_options(args.mode, seed=args.seed)
+    except ConfigError as exc:
+        raise CliError(f"--design: {str(exc).splitlines()[0]}") from None
+    if args.force_measurement is not None and args.force_measurement != opts.force_measurement:
+        notes.append(f"--force-measurement {args.force_measurement} overrides the design's sensor")
+        opts = replace(opts, force_measurement=args.force_measurement,
+                       filter_tau=opts.filter_tau if args.force_measurement == "delayed" else None)
+    if args.filter_tau is not None:
+        notes.append(f"--filter-tau {args.filter_tau:g} overrides the design's filter")
+        opts = replace(opts, filter_tau=args.filter_tau)
+    if args.mode == "cascade":
+        cascade = cascade_from_options(args) if args.gains not in (None, "paper") else design.cascade
+        for dest, field in (("cascade_command", "command_torque"), ("arm_anti_windup", "arm_anti_windup")):
+            if getattr(args, dest) is not None:
+                notes.append(f"--{dest.replace('_', '-')} overrides the design's cascade {field}")
+        if args.cascade_command is not None:
+            cascade = replace(cascade, command_torque=args.cascade_command)
+        if args.arm_anti_windup is not None:
+            cascade = replace(cascade, arm_anti_windup=args.arm_anti_windup == "on")
+        if args.half_linear_command:
+            cascade = replace(cascade, linear_command_scale=0.5)
+        opts = replace(opts, cascade=cascade)
+    else:
+        reject_inapplicable(args, {"half_linear_command": "--half-linear-command",
+                                   "cascade_command": "--cascade-command", "arm_anti_windup": "--arm-anti-windup"},
+                            "in --mode torque (cascade mode only)")
+    if args.noise is not None:
+        opts = replace(opts, noise_q=args.noise[0], noise_nu=args.noise[1], noise_force=args.noise[2])
+    try:
+        res = EngineLoop(controller, scenario, opts, params=design.robot).run(args.duration)
+    except EngineDiverged as exc:
+        raise EngineDiverged(f"{exc} (docs/engine.md, 'Closed loops', explains the failure modes)",
+                             exc.result) from None
+    _print(args, res, design, notes, controller, scenario, opts)
     return 0

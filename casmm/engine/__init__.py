@@ -20,10 +20,11 @@ from casmm.engine.loop import (ENGINE_FORCE_MEASUREMENTS, ENGINE_METRIC_KEYS, MO
                                run_engine)
 from casmm.engine.mjcf import planar_mjcf
 from casmm.engine.result import EngineResult
-from casmm.engine.scene import (CASTER_RADIUS, CASTER_X, MASS_MODELS, NAMES, TIP_RADIUS, WHEEL_STANDIN_MASS, SceneNames,
-                                contact_damping, platform_masses, rolling_scene_mjcf)
+from casmm.engine.scene import (CASTER_RADIUS, CASTER_X, MASS_MODELS, NAMES, SCENE_SURFACES, TIP_RADIUS,
+                                WHEEL_STANDIN_MASS, SceneNames, contact_damping, platform_masses, rolling_scene_mjcf,
+                                wall_geom_mjcf, wall_normal)
 
-__all__ = ["rolling_scene_mjcf", "platform_masses", "contact_damping", "SceneNames", "NAMES",
+__all__ = ["rolling_scene_mjcf", "wall_geom_mjcf", "wall_normal", "SCENE_SURFACES", "platform_masses", "contact_damping", "SceneNames", "NAMES",
            "MASS_MODELS", "TIP_RADIUS", "CASTER_RADIUS", "CASTER_X", "WHEEL_STANDIN_MASS",
            "WHEEL_SIGN", "state_from_engine", "set_state", "velocity_map", "nonholonomic_slip",
            "joint_space_inertia", "joint_space_bias", "mass_model_difference", "platform_tilt",

@@ -15,9 +15,11 @@ Conventions (verified in tests/engine/test_scene.py)
   ``atan2(R[1,0], R[0,0])``, wrapped to (−π, π]; ``θ̇`` is the world-z angular velocity.
 * Wheel hinges have axis +y (to the left), so a positive hinge rate rolls the robot
   forward: casmm's ``θ̇_L, θ̇_R`` are the hinge velocities with sign :data:`WHEEL_SIGN` = +1.
-* Tip force: the wall is ``geom1`` and the tip ``geom2`` of the ``tip_wall`` pair; the
-  force the wall exerts on the tip is ``−λ_h e_x`` with casmm's ``λ_h ≥ 0`` (docs/model.md,
-  reading 5), see :func:`wall_contact`.
+* Tip force: the wall is ``geom1`` and the tip ``geom2`` of the ``tip_wall`` pair (MuJoCo may
+  swap them in a contact); the force the wall exerts on the tip is ``λ_h ∇Θ`` with casmm's
+  ``λ_h ≥ 0`` (docs/model.md, reading 5) and ``∇Θ`` the surface's unit normal into the free side
+  (:func:`casmm.engine.scene.wall_normal`): ``−λ_h e_x`` on the paper's plane, see
+  :func:`wall_contact`.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import weakref
 
 import numpy as np
 
-from casmm.engine.scene import NAMES
+from casmm.engine.scene import NAMES, check_scene_surface, wall_normal
+from casmm.model.surfaces import Plane
 from casmm.errors import ConfigError, MissingDependencyError
 from casmm.params import RobotParams
 
@@ -303,18 +306,28 @@ def mass_model_difference(params: RobotParams, mass_model: str = "compensated", 
     return {"M_j": dM, "C_j_nu": dC, "delta_I_A": dI, "delta_first_moment": dma}
 
 
-def wall_contact(model, data) -> dict:
+def wall_contact(model, data, surface=None) -> dict:
     """Tip/wall contact: the wall's force on the tip and casmm's ``λ_h``.
+
+    Parameters
+    ----------
+    surface : casmm Surface or None
+        The surface the wall was built from (``rolling_scene_mjcf(..., surface=)``); None is the
+        paper's plane (a ``surface_x`` wall).
 
     Returns
     -------
     dict
         ``force``: world-frame force of the wall on the tip (N), summed over the tip/wall
-        contacts; ``lambda_h``: ``−force[0]`` (casmm's sign: ≥ 0 when the wall pushes the
-        tip towards −x); ``penetration``: ``max(0, −dist)`` over those contacts (m);
-        ``n_contacts``.
+        contacts; ``lambda_h``: that force along the surface's normal into the free side at the
+        tip site, ``force · ∇Θ`` (casmm's sign: ≥ 0 when the wall pushes; on the plane
+        ``−force[0]``, the push towards −x); ``penetration``: ``max(0, −dist)`` over those
+        contacts (m); ``n_contacts``.
     """
     mj = require_mujoco()
+    plane = surface is None or type(surface) is Plane
+    if not plane:
+        check_scene_surface(surface)
     try:
         wall = model.geom(NAMES.wall_geom).id
     except KeyError:
@@ -335,7 +348,11 @@ def wall_contact(model, data) -> dict:
         force += f_on_geom2 if pair[1] == tip else -f_on_geom2
         pen = max(pen, -float(c.dist))
         n += 1
-    return {"force": force, "lambda_h": float(-force[0]), "penetration": pen, "n_contacts": n}
+    if plane:
+        lam = float(-force[0])
+    else:
+        lam = float(force @ wall_normal(surface, data.site_xpos[model.site(NAMES.tip_site).id])) if n else 0.0
+    return {"force": force, "lambda_h": lam, "penetration": pen, "n_contacts": n}
 
 
 def tip_sensor_force(model, data) -> np.ndarray:
@@ -373,9 +390,12 @@ class Probe:
         A rolling scene of :func:`casmm.engine.scene.rolling_scene_mjcf`.
     params : RobotParams
         Its parameters (``d``, ``r_w`` of the slip residuals).
+    surface : casmm Surface or None
+        The surface the wall was built from; the force is read along its normal (as
+        :func:`wall_contact`). None: the paper's plane.
     """
 
-    def __init__(self, model, params: RobotParams):
+    def __init__(self, model, params: RobotParams, surface=None):
         self.mj = require_mujoco()
         self.model = model
         a = _Addr.of(model)
@@ -391,6 +411,10 @@ class Probe:
         self.tip_site = model.site(NAMES.tip_site).id
         self.sensor_adr = int(model.sensor_adr[model.sensor(NAMES.force_sensor).id])
         self._f6 = np.zeros(6)
+        if not (surface is None or type(surface) is Plane):
+            check_scene_surface(surface)
+        #: None on the plane (the x component, the formulas of every committed run), else the surface.
+        self.surface = None if surface is None or type(surface) is Plane else surface
 
     def state(self, d):
         """``(q, nu, lateral, longitudinal, v, omega, tilt, z)``: casmm's state (θ wrapped), the slip
@@ -422,6 +446,8 @@ class Probe:
         idx = np.flatnonzero(((g1 == self.wall) & (g2 == self.tip)) | ((g1 == self.tip) & (g2 == self.wall)))
         if idx.size == 0:
             return 0.0, 0.0, 0
+        if self.surface is not None:
+            return self._wall_contact_normal(d, idx, g2)
         fx, pen = 0.0, 0.0
         for i in idx:
             self.mj.mj_contactForce(self.model, d, int(i), self._f6)
@@ -431,7 +457,23 @@ class Probe:
             pen = max(pen, -float(d.contact.dist[i]))
         return -fx, pen, int(idx.size)
 
+    def _wall_contact_normal(self, d, idx, g2):
+        """:meth:`wall_contact` off the plane: the force along ``∇Θ`` at the tip site."""
+        force, pen = np.zeros(3), 0.0
+        for i in idx:
+            self.mj.mj_contactForce(self.model, d, int(i), self._f6)
+            f_on_2 = d.contact.frame[i].reshape(3, 3).T @ self._f6[:3]
+            force += f_on_2 if g2[i] == self.tip else -f_on_2
+            pen = max(pen, -float(d.contact.dist[i]))
+        return float(force @ wall_normal(self.surface, d.site_xpos[self.tip_site])), pen, int(idx.size)
+
     def sensor_force(self, d) -> float:
-        """World-x component of the tip force sensor (N; :func:`tip_sensor_force`'s first entry)."""
+        """The tip force sensor's ``λ_h``: on the plane its world-x component
+        (:func:`tip_sensor_force`'s first entry); off the plane ``−F_sensor · ∇Θ`` at the tip site
+        (the same reading: the sensor carries the wall's push, plus the sensor mass's inertia and,
+        where ``∇Θ`` has a z component, its weight ``−m_s g ∇Θ_z``)."""
         R = d.site_xmat[self.tip_site].reshape(3, 3)
-        return float(R[0] @ d.sensordata[self.sensor_adr:self.sensor_adr + 3])
+        if self.surface is None:
+            return float(R[0] @ d.sensordata[self.sensor_adr:self.sensor_adr + 3])
+        f = R @ d.sensordata[self.sensor_adr:self.sensor_adr + 3]
+        return float(-(f @ wall_normal(self.surface, d.site_xpos[self.tip_site])))

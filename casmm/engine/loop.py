@@ -55,10 +55,9 @@ from casmm.engine.cascade import (CascadeSettings, CascadeState, cascade_step, c
 from casmm.engine.checks import Probe, require_mujoco, set_state
 from casmm.engine.force_loop import AffineInForce, solve_force_loop
 from casmm.engine.result import ENGINE_METRIC_KEYS, ENGINE_SIGNALS, EngineResult, dense, inverse_dynamics_function
-from casmm.engine.scene import NAMES, TIP_RADIUS, platform_masses, rolling_scene_mjcf
+from casmm.engine.scene import NAMES, check_scene_surface, platform_masses, rolling_scene_mjcf
 from casmm.errors import ConfigError, EngineDiverged
 from casmm.model import reduced_functions
-from casmm.model.surfaces import Plane
 from casmm.modes import FORCE_MEASUREMENTS, check_mode
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
@@ -95,9 +94,9 @@ class EngineOptions:
     force_measurement : {"algebraic", "delayed"}
         See the module docstring.
     force_source : {"contact", "sensor"}
-        ``contact``: the engine's tip/wall contact force (:func:`wall_contact`); ``sensor``: the
-        x component of the tip force sensor (:func:`tip_sensor_force`, includes the sensor
-        mass's inertia).
+        ``contact``: the engine's tip/wall contact force along the surface's normal
+        (:func:`wall_contact`); ``sensor``: the tip force sensor along it (the x component on the
+        plane; :func:`tip_sensor_force`, includes the sensor mass's inertia).
     torque_limit : 4 numbers or None
         Actuator saturation (N m) of ``[tau_L, tau_R, tau_1, tau_2]``. The default 3 N m per wheel
         is 65 % of the static traction limit ``mu N r_w = 1.0 * 42 N * 0.11 m = 4.6 N m`` (the
@@ -116,7 +115,8 @@ class EngineOptions:
         The scene's mass model (docs/engine.md).
     cascade : CascadeSettings
     scene : tuple of (name, value)
-        Further keyword arguments of :func:`rolling_scene_mjcf` (hashable pairs).
+        Further keyword arguments of :func:`rolling_scene_mjcf` (hashable pairs; not ``surface``
+        or ``surface_x``: the wall is the scenario's surface).
     """
 
     mode: str = "torque"
@@ -334,31 +334,43 @@ class EngineLoop:
     ----------
     controller : Controller
     scenario : Scenario
-        Its surface must be a :class:`~casmm.model.surfaces.Plane` (the scene's wall); the scene
-        puts the wall face at ``x_surface + TIP_RADIUS`` so that casmm's gap is zero at contact.
+        Its surface is the scene's wall: a :class:`~casmm.model.surfaces.Plane`,
+        :class:`~casmm.model.surfaces.TiltedPlane` or :class:`~casmm.model.surfaces.Cylinder`
+        (:func:`~casmm.engine.scene.wall_geom_mjcf`: the geom is moved by the tip radius into
+        the wall, so that casmm's gap is zero at contact); the measured ``lambda_h`` is the
+        contact force along the surface's normal at the tip. Any other surface type: ConfigError.
     options : EngineOptions, optional
     params : RobotParams, optional
-        Nominal parameters (controller and scene; default :meth:`RobotParams.paper`).
+        Nominal parameters of the scene, the controller's model, the cascade's model, the true
+        plant's nominal point and the logs (default :meth:`RobotParams.paper`, only when None).
     """
 
     def __init__(self, controller: Controller, scenario: Scenario, options: EngineOptions | None = None,
                  params: RobotParams | None = None):
         check_scenario(scenario)
-        if not isinstance(scenario.surface, Plane):
-            raise ConfigError(f"scenario.surface: the engine scene has a plane wall only, got {scenario.surface!r}")
+        try:
+            check_scene_surface(scenario.surface)
+        except ConfigError as exc:
+            raise ConfigError(f"scenario.{exc}") from None
+        if params is not None and not isinstance(params, RobotParams):
+            raise ConfigError(f"params: expected a RobotParams or None, got {type(params).__name__}")
         self.controller = controller
         self.scenario = scenario
         self.options = options or EngineOptions()
-        self.params = params or RobotParams.paper()
+        self.params = RobotParams.paper() if params is None else params
         #: The controller Function the loop calls (``controller_function``).
         self.controller_fn = controller_function(controller, scenario)
         self.model_rate_fn = model_rate_function(scenario.surface)
         self.dt_control = scenario.dt / self.options.control_substeps
         self.timestep = self.dt_control / self.options.engine_substeps
         scene_kw = dict(self.options.scene)
+        for key in ("surface", "surface_x"):
+            if key in scene_kw:
+                raise ConfigError(f"EngineOptions.scene: {key!r} is not a scene option here (the wall is the "
+                                  "scenario's surface)")
         scene_kw.setdefault("timestep", self.timestep)
         scene_kw.setdefault("mass_model", self.options.mass_model)
-        self.xml = rolling_scene_mjcf(self.params, surface_x=scenario.surface.x_surface + TIP_RADIUS, **scene_kw)
+        self.xml = rolling_scene_mjcf(self.params, surface=scenario.surface, **scene_kw)
 
     # ------------------------------------------------------------ signals over the horizon
     def _reference(self, t_grid):
@@ -434,7 +446,7 @@ class EngineLoop:
         logs["X_d"][:], logs["u_d"][:] = ref["X_d"], ref["u_d"]
         logs["contact"][:] = ref["contact_phase"]
         lim = np.asarray(opts.torque_limit) if opts.torque_limit is not None else np.full(4, np.inf)
-        return _Run(m=m, d=d, probe=Probe(m, P), plant=_Plant(m, P, opts, sc, p_true, d_ext),
+        return _Run(m=m, d=d, probe=Probe(m, P, sc.surface), plant=_Plant(m, P, opts, sc, p_true, d_ext),
                     rng=np.random.default_rng(opts.seed), ctl=_Fast(self.controller_fn),
                     rate=_Fast(self.model_rate_fn), g=self.controller.gain_vector(gains), p_nom=P.vector(),
                     lim=lim, contact_phase=ref["contact_phase"][:, 0], logs=logs,
@@ -573,7 +585,9 @@ class EngineLoop:
         prov = {"controller": self.controller.name,
                 "gains": (self.controller.gains if gains is None else gains).to_dict(),
                 "scenario": self.scenario.name, "options": opts.describe(), "engine_timestep": self.timestep,
-                "control_period": self.dt_control, "mujoco": mj.__version__, "duration": duration}
+                "control_period": self.dt_control, "mujoco": mj.__version__, "duration": duration,
+                # the nominal robot of the scene and the controller (the metrics' J_jt reads it)
+                "params": self.params.vector().tolist()}
         return EngineResult(data=data, dt=self.dt_control, stride=opts.control_substeps, provenance=prov,
                             wall_s=wall, failure=failure)
 

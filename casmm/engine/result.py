@@ -50,15 +50,20 @@ def inverse_dynamics_function(surface) -> ca.Function:
 
 
 class _MetricView:
-    """The SimResult fields of an EngineResult at the scenario sample time (for compute_metrics)."""
+    """The SimResult fields of an EngineResult at the scenario sample time (for compute_metrics),
+    with its provenance (the run's ``params``, which the self-motion metrics' ``J_jt`` uses)."""
 
     def __init__(self, res, stride):
         self._res, self._stride = res, stride
         self.dt = res.dt * stride
         self.wall_s = res.wall_s
+        self.provenance = res.provenance
 
     def __getattr__(self, name):
-        return self._res.data[name][::self._stride]
+        data = self.__dict__["_res"].data
+        if name not in data:
+            raise AttributeError(name)
+        return data[name][::self._stride]
 
 
 @dataclass

@@ -32,9 +32,12 @@ Bodies
   tip sphere geom, the site ``tip`` and the ``force``/``torque`` sensors ``tip_force`` /
   ``tip_torque``): the conventions of :mod:`casmm.engine.mjcf`, whose M matches casmm's to
   1e-15. Joint damping ``f_1``, ``f_2`` is the paper's viscous friction ``F``.
-* ``wall``: static box whose face is the plane ``x = surface_x`` (omitted when ``surface_x``
-  is None). The tip sphere (radius ``tip_radius``) touches it when the tip site, which is
-  casmm's ``x_e``, reaches ``surface_x − tip_radius``.
+* ``wall``: the static wall geom (omitted when there is no surface). Either the box whose face
+  is the plane ``x = surface_x`` (the tip sphere, radius ``tip_radius``, touches it when the
+  tip site, casmm's ``x_e``, reaches ``surface_x − tip_radius``), or, with ``surface=``, the
+  geom of a casmm :class:`~casmm.model.surfaces.Surface` moved by ``tip_radius`` into the wall
+  (:func:`wall_geom_mjcf`), so that casmm's gap ``Θ`` of the tip site is zero exactly when the
+  tip sphere touches it.
 * Motors ``tau_L, tau_R, tau_1, tau_2`` (ctrl = joint torque in N m, gear 1), the order of
   casmm's ``tau`` and ``nu``.
 
@@ -105,14 +108,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from casmm.engine.mjcf import POINT_INERTIA
 from casmm.engine.mjcf import mjcf_numbers as _f
 from casmm.errors import ConfigError
+from casmm.model.surfaces import Cylinder, Plane, TiltedPlane
 from casmm.modes import check_mode
 from casmm.params import RobotParams
 
-__all__ = ["rolling_scene_mjcf", "platform_masses", "contact_damping", "SceneNames", "NAMES", "TIP_RADIUS",
-           "CASTER_RADIUS", "CASTER_X", "MASS_MODELS", "WHEEL_STANDIN_MASS"]
+__all__ = ["rolling_scene_mjcf", "wall_geom_mjcf", "wall_normal", "check_scene_surface", "SCENE_SURFACES",
+           "platform_masses", "contact_damping", "SceneNames", "NAMES", "TIP_RADIUS",
+           "CASTER_RADIUS", "CASTER_X", "MASS_MODELS", "WHEEL_STANDIN_MASS", "WALL_THICKNESS", "WALL_EXTENT"]
 
 #: Radius of the tip sphere (m): small against the 0.405 m link, large enough for
 #: robust sphere-box contact. The contact gap to the wall is ``surface_x - tip_radius - x_e``.
@@ -125,6 +132,12 @@ CASTER_RADIUS = 0.03
 CASTER_X = 0.20
 #: Accepted values of ``mass_model`` (see :func:`platform_masses`).
 MASS_MODELS = ("compensated", "raw", "lumped")
+#: The casmm surfaces the scene can build a wall of (exact types: a subclass may change ``theta``).
+SCENE_SURFACES = (Plane, TiltedPlane, Cylinder)
+#: Half-thickness (m) of a box wall and the in-plane half-extent (m) of the tilted plane's box
+#: (the plane's box keeps its ``y`` half-width 5 m and ``z`` range [0, 2] m; a cylinder is 2 m high).
+WALL_THICKNESS = 0.05
+WALL_EXTENT = 5.0
 
 
 
@@ -218,7 +231,91 @@ def _solimp(name, value):
     return vals
 
 
-def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
+def check_scene_surface(surface) -> None:
+    """Raise a one-line :class:`~casmm.errors.ConfigError` unless the scene can build ``surface``'s wall
+    (:data:`SCENE_SURFACES`, exact types)."""
+    if type(surface) not in SCENE_SURFACES:
+        raise ConfigError(f"surface: the engine scene builds a wall for {', '.join(t.__name__ for t in SCENE_SURFACES)} "
+                          f"only, got {type(surface).__name__}")
+
+
+def _box_wall(face_x: float) -> str:
+    """The plane's wall: a box whose -x face is the plane ``x = face_x`` (the XML of every committed run)."""
+    return f"""
+    <geom name="{NAMES.wall_geom}" type="box" pos="{_f(face_x + 0.05, 0, 1.0)}" size="0.05 5 1"
+          rgba="0.7 0.7 0.8 0.5"/>"""
+
+
+def wall_geom_mjcf(surface, tip_radius: float = TIP_RADIUS) -> str:
+    """The ``wall`` geom of a casmm surface: its face is casmm's surface moved by ``tip_radius``
+    into the wall, so that casmm's gap ``Θ`` of the tip SITE is 0 exactly when the tip sphere
+    (radius ``tip_radius``) touches the geom.
+
+    The offset rule: the sphere touches a face when its centre is ``tip_radius`` from it on the free
+    side, so the face is the surface ``Θ = −tip_radius`` (every casmm gap is a distance, ``|∇Θ| = 1``):
+
+    * :class:`~casmm.model.surfaces.Plane` ``(X)``: box whose −x face is ``x = X + tip_radius``
+      (what ``surface_x = X + tip_radius`` gives; the same XML);
+    * :class:`~casmm.model.surfaces.TiltedPlane` ``(p, n)``: box of half-thickness
+      :data:`WALL_THICKNESS` with its local z along ``−n`` (into the wall, ``zaxis``), whose face
+      is the plane through ``p − tip_radius n`` with normal ``n``; in-plane half-extent
+      :data:`WALL_EXTENT` about that point;
+    * :class:`~casmm.model.surfaces.Cylinder` ``(x_c, y_c, R)``: the tip works outside it (gap
+      ``ρ − R``), so a vertical cylinder of radius ``R − tip_radius`` about ``(x_c, y_c)``, z in
+      [0, 2] m (needs ``R > tip_radius``).
+
+    Raises
+    ------
+    ConfigError
+        Any other surface type (:func:`check_scene_surface`), or a cylinder not larger than the tip.
+    """
+    check_scene_surface(surface)
+    _check_positive("tip_radius", tip_radius)
+    n = NAMES
+    if type(surface) is Plane:
+        return _box_wall(surface.x_surface + tip_radius)
+    if type(surface) is TiltedPlane:
+        nrm, p0 = np.asarray(surface.normal), np.asarray(surface.point)
+        face = p0 - tip_radius * nrm
+        centre = face - WALL_THICKNESS * nrm
+        return f"""
+    <geom name="{n.wall_geom}" type="box" pos="{_f(*centre)}" zaxis="{_f(*(-nrm))}"
+          size="{_f(WALL_EXTENT, WALL_EXTENT, WALL_THICKNESS)}" rgba="0.7 0.7 0.8 0.5"/>"""
+    radius = surface.radius - tip_radius
+    if not radius > 0:
+        raise ConfigError(f"Cylinder.radius: must exceed the tip radius {tip_radius!r} m for the engine's wall, "
+                          f"got {surface.radius!r}")
+    return f"""
+    <geom name="{n.wall_geom}" type="cylinder" pos="{_f(surface.x_c, surface.y_c, 1.0)}" size="{_f(radius, 1.0)}"
+          rgba="0.7 0.7 0.8 0.5"/>"""
+
+
+def wall_normal(surface, point) -> np.ndarray:
+    """casmm's ``∇Θ`` at the world point ``point`` (x, y, z), in world x, y, z: the unit normal of
+    ``surface`` into the free side, the direction of the wall's push ``λ_h ∇Θ`` on the tip (``A_a``
+    of :mod:`casmm.model.reduced` in world order). Plane: ``−e_x``; tilted plane: its ``normal``;
+    cylinder: radial at the point's ``(x, y)``, outwards."""
+    check_scene_surface(surface)
+    if type(surface) is Plane:
+        return np.array([-1.0, 0.0, 0.0])
+    if type(surface) is TiltedPlane:
+        return np.array(surface.normal, dtype=float)
+    dx, dy = float(point[0]) - surface.x_c, float(point[1]) - surface.y_c
+    rho = math.hypot(dx, dy)
+    return np.array([dx / rho, dy / rho, 0.0])
+
+
+class _Unset:
+    """``surface_x``'s default: 2.0, unless ``surface`` is given."""
+
+    def __repr__(self):
+        return "2.0"
+
+
+_UNSET = _Unset()
+
+
+def rolling_scene_mjcf(params: RobotParams, *, surface_x=_UNSET, surface=None,
                        floor_friction: float = 1.0,
                        timestep: float = 1e-3,
                        integrator: str = "implicitfast",
@@ -243,8 +340,14 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
         The same parameters as the CasADi model (``m_w`` is used here: the wheels are
         separate bodies and the chassis gets ``m_p - 2 m_w``).
     surface_x : float or None
-        The wall's face is the plane ``x = surface_x`` (the robot works on its −x side);
-        None omits the wall.
+        The wall's face is the plane ``x = surface_x`` (the robot works on its −x side, no tip
+        offset: casmm's ``X_surface`` is ``surface_x − tip_radius``); None omits the wall.
+        Default 2.0 unless ``surface`` is given (then it must not be).
+    surface : casmm Surface or None
+        Build the wall of this casmm surface instead, offset by ``tip_radius`` so that casmm's
+        gap of the tip site is zero at touch (:func:`wall_geom_mjcf`; what
+        :class:`~casmm.engine.loop.EngineLoop` uses). ``surface=Plane(X)`` is
+        ``surface_x=X + tip_radius``, the same XML.
     floor_friction : float
         Coulomb coefficient of the wheel/floor contacts.
     timestep, integrator, cone, impratio, noslip_iterations
@@ -277,8 +380,16 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
     for name, v in (("floor_friction", floor_friction), ("timestep", timestep), ("impratio", impratio),
                     ("tip_radius", tip_radius), ("caster_radius", caster_radius), ("ctrl_limit", ctrl_limit)):
         _check_positive(name, v)
-    if surface_x is not None and not (isinstance(surface_x, (int, float)) and math.isfinite(surface_x)):
-        raise ConfigError(f"surface_x: expected a finite number or None, got {surface_x!r}")
+    if surface is not None:
+        if surface_x is not _UNSET:
+            raise ConfigError("rolling_scene_mjcf: give surface_x or surface, not both")
+        surface_x = None
+        wall = wall_geom_mjcf(surface, tip_radius)
+    else:
+        surface_x = 2.0 if surface_x is _UNSET else surface_x
+        if surface_x is not None and not (isinstance(surface_x, (int, float)) and math.isfinite(surface_x)):
+            raise ConfigError(f"surface_x: expected a finite number or None, got {surface_x!r}")
+        wall = "" if surface_x is None else _box_wall(surface_x)
     if integrator not in ("Euler", "RK4", "implicit", "implicitfast"):
         raise ConfigError(f"integrator: expected Euler, RK4, implicit or implicitfast, got {integrator!r}")
     if cone not in ("elliptic", "pyramidal"):
@@ -314,10 +425,7 @@ def rolling_scene_mjcf(params: RobotParams, *, surface_x: float | None = 2.0,
         <geom name="{geom}_visual" type="cylinder" size="{_f(P.r_w, 0.02)}" zaxis="0 1 0" group="1"
               rgba="0.1 0.1 0.1 1"/>
       </body>""" for geom, joint, side in zip(n.wheel_geoms, n.wheel_joints, (1, -1)))
-    wall = "" if surface_x is None else f"""
-    <geom name="{n.wall_geom}" type="box" pos="{_f(surface_x + 0.05, 0, 1.0)}" size="0.05 5 1"
-          rgba="0.7 0.7 0.8 0.5"/>"""
-    wall_pair = "" if surface_x is None else f"""
+    wall_pair = "" if not wall else f"""
     <pair name="tip_wall" geom1="{n.wall_geom}" geom2="{n.tip_geom}" condim="1"
           solref="{_f(*wsr)}" solimp="{_f(*wsi)}"/>"""
     contact_pairs = "".join(f"""

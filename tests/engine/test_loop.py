@@ -343,18 +343,25 @@ def test_bad_options_are_rejected(kw, match):
         EngineOptions(**kw)
 
 
-def test_surface_other_than_a_plane_is_rejected():
-    from casmm.model.surfaces import Cylinder
+def test_surface_the_scene_cannot_build_is_rejected():
+    """Plane, TiltedPlane and Cylinder are walls of the scene (tests/engine/test_surfaces_scene.py); any
+    other Surface type is one ConfigError line naming it."""
+    from casmm.model.surfaces import Cylinder, Surface
 
-    sc = replace(Scenario.paper(1), surface=Cylinder())
-    with pytest.raises(ValueError, match="plane wall only"):
-        EngineLoop(make_controller("robust"), sc)
+    class Paraboloid(Surface):
+        pass
+
+    with pytest.raises(ValueError, match="got Paraboloid$"):
+        EngineLoop(make_controller("robust"), replace(Scenario.paper(1), surface=Paraboloid()))
+    EngineLoop(make_controller("robust"), replace(Scenario.paper(1), surface=Cylinder()))     # accepted
 
 
 def test_engine_cli_json_has_the_simulate_keys_plus_slip_and_penetration(capsys):
     assert main(["engine", "--mode", "torque", "--duration", "0.3", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert (data.pop("schema"), data.pop("casmm_version")[:1].isdigit()) == ("casmm-engine-1", True)
+    run = data.pop("run")   # what produced the numbers: the design, gains, scenario and options
+    assert run["design"]["name"] == "paper" and run["backend"] == "mujoco" and run["horizon_s"] == 0.3
     assert list(data) == list(METRIC_KEYS) + ["max_slip", "max_penetration"] + list(SELF_MOTION_KEYS)
     assert all(np.isfinite(v) for v in data.values())
 
@@ -440,7 +447,7 @@ def test_engine_cli_help(capsys):
 
 @pytest.mark.parametrize("argv,match", [
     (["engine", "--mode", "velocity"], "invalid choice: 'velocity'"),
-    (["engine", "--condition", "3"], "invalid choice: '3'"),
+    (["engine", "--condition", "3"], "--condition 3: 3 is not one of the design's conditions"),
     (["engine", "--duration", "-1"], "--duration"),
     (["engine", "--control-rate", "1500"], "--control-rate"),
     (["engine", "--gains", "/nonexistent/g.json"], "not found"),
