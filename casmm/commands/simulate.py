@@ -81,7 +81,11 @@ def _run(args) -> int:
     notes += more
     scenario = scenario_for_condition(args.condition, design)
     controller = with_null_space_option(make_controller(args.controller, gains), args, args.gains, scenario)
-    if args.null_space is None and args.gains is None and design.null_space != "off":
+    from casmm.commands._common import _file_null_space
+
+    # the design's term when neither --null-space nor the gains file's "null_space" section says otherwise
+    # (the rule of casmm export too)
+    if args.null_space is None and _file_null_space(args.gains)[0] == "off" and design.null_space != "off":
         from casmm.control.null_space import with_null_space
 
         controller = with_null_space(controller, design.null_space, design.null_space_gains)

@@ -38,7 +38,7 @@ from casmm.control.null_space import NullSpaceController, with_null_space
 from casmm.errors import ConfigError, ExportError
 from casmm.export.c_templates import CMAKELISTS, EXPORT_C, EXPORT_H, HARNESS_C, MAKEFILE, README_MD
 from casmm.loop.integrate import first_divergence
-from casmm.loop.sampled import SampledLoop, result_from_arrays
+from casmm.loop.sampled import ActuatorLimits, SampledLoop, result_from_arrays
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import Scenario
@@ -149,6 +149,41 @@ def _y_offsets() -> str:
     lines = [f"#define CASMM_Y_{name.upper():<14s} {off:3d}  /* size {size} */"
              for name, (off, size) in offsets(LOOP_OUTPUTS).items()]
     return "\n".join(lines) + "\n"
+
+
+#: Where the torque clip of an export with limits acts (manifest ``limits.applied_in``, README, header).
+CLIP_APPLIED_IN = ("casmm_loop_step / casmm_closed_loop_step / casmm_closed_loop: tau = min(max(tau_cmd, -tau_lim), "
+                   "tau_lim) per joint after the controller step and before the plant step (tau_lim compiled in, "
+                   "casmm_tau_lim in casmm_export.h); y's tau is the clipped torque")
+#: What does not clip (manifest ``limits.not_applied_in``).
+CLIP_NOT_APPLIED_IN = ("casmm_ctrl_step / casmm_controller return the law's unclipped torque, and casmm_plant "
+                       "applies the torque it is given: firmware (or a HIL rig) must clip tau to casmm_tau_lim "
+                       "itself to run the loop that was checked")
+
+
+def _limits_record(limits: ActuatorLimits | None) -> dict | None:
+    """The manifest's ``limits``: the clip per joint (``tau_lim``), where it acts, or None (ideal actuators)."""
+    if limits is None:
+        return None
+    return {**limits.to_dict(), "joints": ["tau_L", "tau_R", "tau_1", "tau_2"], "applied_in": CLIP_APPLIED_IN,
+            "not_applied_in": CLIP_NOT_APPLIED_IN}
+
+
+def _limits_texts(limits: ActuatorLimits | None) -> dict:
+    """Template values describing the limits (header defines, C constants, README lines)."""
+    if limits is None:
+        return {"torque_limits": 0, "tau_lim": "HUGE_VAL, HUGE_VAL, HUGE_VAL, HUGE_VAL", "loop_n_out": 2,
+                "limits_readme": "Ideal actuators: no function clips the torque (the export was made without "
+                                 "actuator limits; `casmm_tau_lim` is `HUGE_VAL`)."}
+    lim = ", ".join(f"{v:g}" for v in limits.tau_lim)
+    return {"torque_limits": 1, "tau_lim": _c_list(limits.tau_lim), "loop_n_out": 3,
+            "limits_readme": f"Actuator limits `tau_lim` = [{lim}] N m (`casmm_tau_lim`; motor limits "
+                             f"{'/'.join(f'{v:g}' for v in limits.tau_max)} N m, wheels also by traction "
+                             f"mu N r_w = {limits.traction:.4g} N m). **The clip is in the closed loop only**: "
+                             f"`casmm_closed_loop` / `casmm_closed_loop_step` clip the controller's torque "
+                             f"before the plant step (`make check` compares that loop with Python). "
+                             f"`casmm_controller` returns the law's unclipped torque and `casmm_plant` "
+                             f"applies what it is given: clip `tau` to `casmm_tau_lim` in the firmware."}
 
 
 def _state_descriptions(loop: SampledLoop) -> tuple[str, str]:
@@ -292,7 +327,8 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
            scenario: Scenario | None = None, params: RobotParams | None = None, dt: float | None = None,
            substeps: int = 1, delay: int = 0, filter_tau: float | None = None, contact: str = "rigid",
            wall=(0.0, 0.0), build: bool = False, compiler: str | None = None,
-           reference: bool = True, null_space: str = "off", null_space_gains=None) -> ExportResult:
+           reference: bool = True, null_space: str = "off", null_space_gains=None,
+           limits: ActuatorLimits | None = None, design: dict | None = None, notes=()) -> ExportResult:
     """Write a self-contained C export into the folder ``out`` (see docs/export.md).
 
     Everything is written into a temporary sibling folder and renamed into
@@ -331,6 +367,17 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
         controller as given (which may already carry the term).
     null_space_gains : NullSpaceGains, optional
         The term's gains (default :class:`~casmm.control.gains.NullSpaceGains`).
+    limits : ActuatorLimits, optional
+        Torque limits of the closed loop (:class:`~casmm.loop.sampled.SampledLoop`'s ``limits``): the
+        exported ``casmm_loop_step`` clips the controller's torque per joint to ``limits.tau_lim``
+        before the plant step (and gets the extra output ``tau_cmd``); the controller step does not
+        clip (the manifest's ``limits`` and the README say where the clip is). Needs ``delay >= 1``
+        or the compliant wall. None: ideal actuators.
+    design : dict, optional
+        The design the export was made from (:meth:`casmm.design.Design.record`), written into the
+        manifest as ``design`` (None: not recorded).
+    notes : sequence of str
+        Lines recorded in the manifest's ``notes`` (where the settings came from; the CLI's notes).
 
     Raises
     ------
@@ -347,9 +394,13 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
     check_scenario(scenario, ExportError)
     try:
         loop = SampledLoop(ctrl, scenario, plant=plant, dt=dt, substeps=substeps, delay=delay,
-                           filter_tau=filter_tau, contact=contact, params=params)
+                           filter_tau=filter_tau, contact=contact, params=params, limits=limits)
     except ConfigError as exc:  # a bad loop setting is a bad export option
         raise ExportError(str(exc)) from None
+    if design is not None and not isinstance(design, dict):
+        raise ExportError(f"design: expected the design's record (a dict, Design.record()), got "
+                          f"{type(design).__name__}")
+    notes = [str(n) for n in (notes or ())]
     n_steps = loop.n_steps if steps is None else steps
     if not (isinstance(n_steps, (int, np.integer)) and not isinstance(n_steps, bool) and 1 <= n_steps <= 10_000_000):
         raise ExportError(f"steps: expected an integer in [1, 10000000], got {n_steps!r}")
@@ -369,6 +420,7 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
         inp = loop.inputs(wall=wall)
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
         plant_state, meas_state = _state_descriptions(loop)
+        lim_texts = _limits_texts(limits)
         common = {"casmm_version": __version__, "generated_utc": stamp, "controller": ctrl.name, "plant": plant,
                   "contact": contact}
         x0 = loop.initial_state()
@@ -376,19 +428,27 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
             common, nxc=ctrl.n_xc, ng=ctrl.n_g, np=_NP, nxp=loop.n_xp, nx=loop.n_x, ny=loop.n_y,
             gain_names=", ".join(ctrl.gain_names), plant_state=plant_state, meas_state=meas_state,
             y_offsets=_y_offsets(), dt=repr(loop.dt), n_steps=int(n_steps), scenario=scenario.name,
-            substeps=loop.substeps, delay=loop.delay, filter_tau=repr(float(filter_tau or 0.0))))
+            substeps=loop.substeps, delay=loop.delay, filter_tau=repr(float(filter_tau or 0.0)),
+            torque_limits=lim_texts["torque_limits"], loop_n_out=lim_texts["loop_n_out"]))
         (tmp / "casmm_export.c").write_text(EXPORT_C.substitute(
             common, gains=_c_list(inp["g"]), params=_c_list(inp["p_plant"]), scales=_c_list(inp["scales"]),
-            wall=_c_list(inp["wall"]), x0=_c_list(x0)))
+            wall=_c_list(inp["wall"]), x0=_c_list(x0), tau_lim=lim_texts["tau_lim"]))
         (tmp / "harness.c").write_text(HARNESS_C.substitute(common))
         rtol = {"ctrl_rtol": "1e-12", "loop_rtol": "1e-9"}
         flags = {"warn": " ".join(C_WARN_FLAGS), "opt": " ".join(C_OPT_FLAGS)}
         (tmp / "Makefile").write_text(MAKEFILE.substitute(common, **flags, **rtol))
         (tmp / "CMakeLists.txt").write_text(CMAKELISTS.substitute(common, **flags))
-        (tmp / "README.md").write_text(README_MD.substitute(common, **flags))
+        fm = "the algebraic force loop solved exactly (delay 0: the paper's setting, not realisable on " \
+             "hardware)" if loop.delay == 0 else \
+            f"lambda_h delayed {loop.delay} sample(s)" + (f", first-order filter tau_f = {loop.filter_tau:g} s"
+                                                            if loop.filter_tau is not None else "")
+        (tmp / "README.md").write_text(README_MD.substitute(
+            common, **flags, force_measurement=fm, limits_readme=lim_texts["limits_readme"],
+            design="not recorded" if design is None else
+            f"{design.get('name')} (digest {design.get('digest')}, {design.get('source')})"))
         ref_metrics = _reference_data(loop, tmp, int(n_steps), inp) if reference else None
         manifest = _manifest(loop, ctrl, scenario, functions, inp, x0, int(n_steps), stamp, ref_metrics, tmp,
-                             contact)
+                             contact, design, notes)
         (tmp / "casmm_export.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
         log = _build(tmp, compiler) if build else ""
         umask = os.umask(0)
@@ -401,7 +461,8 @@ def export(out, *, controller="robust", gains=None, plant: str = "task", steps: 
     return ExportResult(path=out, manifest=manifest, built=build, build_log=log)
 
 
-def _manifest(loop, ctrl, scenario, functions, inp, x0, n_steps, stamp, ref_metrics, folder, contact) -> dict:
+def _manifest(loop, ctrl, scenario, functions, inp, x0, n_steps, stamp, ref_metrics, folder, contact,
+              design=None, notes=()) -> dict:
     from casmm import __version__
 
     fns = {}
@@ -431,6 +492,9 @@ def _manifest(loop, ctrl, scenario, functions, inp, x0, n_steps, stamp, ref_metr
                   "integrator": "RK4 with the torque held (ZOH)", "contact": contact,
                   "baumgarte": loop.baumgarte},
         "force_measurement": {"delay_samples": loop.delay, "filter_tau": loop.filter_tau},
+        "limits": _limits_record(loop.limits),
+        "design": design,
+        "notes": list(notes),
         "closed_loop": {"n_x": loop.n_x, "n_y": loop.n_y, "outputs": [list(o) for o in LOOP_OUTPUTS],
                         "dt": loop.dt, "reference_steps": n_steps, "x0": x0.tolist(),
                         "reference_metrics_python": ref_metrics},

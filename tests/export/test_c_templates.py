@@ -19,12 +19,12 @@ FLAGS = {"warn": "-Wall", "opt": "-O2"}
 #: The keys casmm.export substitutes into each template, beside COMMON (casmm/export/codegen.py).
 KEYS = {
     "EXPORT_H": ("nxc", "ng", "np", "nxp", "nx", "ny", "gain_names", "plant_state", "meas_state", "y_offsets", "dt",
-                 "n_steps", "scenario", "substeps", "delay", "filter_tau"),
-    "EXPORT_C": ("gains", "params", "scales", "wall", "x0"),
+                 "n_steps", "scenario", "substeps", "delay", "filter_tau", "torque_limits", "loop_n_out"),
+    "EXPORT_C": ("gains", "params", "scales", "wall", "x0", "tau_lim"),
     "HARNESS_C": (),
     "MAKEFILE": tuple(FLAGS) + ("ctrl_rtol", "loop_rtol"),
     "CMAKELISTS": tuple(FLAGS),
-    "README_MD": tuple(FLAGS),
+    "README_MD": tuple(FLAGS) + ("force_measurement", "limits_readme", "design"),
 }
 
 
