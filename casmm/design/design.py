@@ -22,7 +22,7 @@ Which loop models what (docs/your-robot.md, "Which loop runs"):
 * the sampled loop (:class:`~casmm.loop.SampledLoop`) models every sensor of the design (delay
   0-5 samples, filter, noise) and the limits (a clip per joint, traction included);
 * the MuJoCo engine applies the torque limits at its motors (traction is the scene's friction)
-  and a force delay of 0 or 1 sample (:meth:`engine_options` refuses more).
+  and the sensor's delay (0-5 samples), filter and noise (its force-noise input).
 """
 
 from __future__ import annotations
@@ -332,19 +332,16 @@ class Design:
         Raises
         ------
         ConfigError
-            A delay the engine loop does not model (> 1 sample), force noise (the engine's own
-            ``--noise`` is the measurement noise there), or a rate that is not a whole number of kHz.
+            A filter without a delay (the engine filters the delayed sample).
         """
         s = self.sensor
-        if s.delay > 1:
-            raise ConfigError(f"sensor.delay: the engine loop models a force delay of 0 or 1 sample, the design has "
-                              f"{s.delay}")
         if s.delay == 0 and s.filter_tau is not None:
-            raise ConfigError("sensor.filter_tau: the engine's force filter acts on the delayed sample (delay 1)")
-        fm = "delayed" if s.delay == 1 else "algebraic"
+            raise ConfigError("sensor.filter_tau: the engine's force filter acts on the delayed sample (delay >= 1)")
+        fm = "delayed" if s.delay >= 1 else "algebraic"
         lim = None if self.limits is None else tuple(self.limits.tau_max)
+        delay = {"force_delay": s.delay} if s.delay > 1 else {}
         return EngineOptions(mode=mode, force_measurement=fm, filter_tau=s.filter_tau, torque_limit=lim,
-                             cascade=self.cascade, noise_force=kw.pop("noise_force", 0.0), **kw)
+                             cascade=self.cascade, noise_force=kw.pop("noise_force", s.noise_std), **delay, **kw)
 
     # ------------------------------------------------------------------ identity
     def to_dict(self) -> dict:

@@ -31,10 +31,12 @@ implements (ClosedLoop integrates it with RK4 inside the continuous loop; the di
 O(dt_c) on a state whose derivative is the position error).
 
 Force measurement (:data:`ENGINE_FORCE_MEASUREMENTS`, words of :data:`casmm.modes.FORCE_MEASUREMENTS`):
-``delayed`` gives the controller the contact force of the previous engine step (what a sampled
-sensor can deliver), through the firmware's first-order filter when ``filter_tau`` is set
-(``m_k = (1 - beta) m_{k-1} + beta lambda_{k-1}``, ``beta = 1 - exp(-dt_c / filter_tau)``, the
-sensor model of :class:`casmm.loop.SampledLoop` and of a gains file's ``"sensor"`` section);
+``delayed`` gives the controller the contact force of the engine step ``d = force_delay`` control
+periods back (``d = 1``, the default: the previous one, what a sampled sensor can deliver; up to
+:data:`MAX_FORCE_DELAY`), through the firmware's first-order filter when ``filter_tau`` is set
+(``m_k = (1 - beta) m_{k-1} + beta lambda_{k-d}``, ``beta = 1 - exp(-dt_c / filter_tau)``, else
+``beta = 1``: the sensor model of :class:`casmm.loop.SampledLoop` with ``delay = d`` and of a gains
+file's ``"sensor"`` section; forces before ``t_0`` are 0);
 ``algebraic`` solves ``lam = Lambda(tau(lam))`` within the step
 (:mod:`casmm.engine.force_loop`), as the paper's Simulink model and ClosedLoop's default do.
 """
@@ -42,6 +44,7 @@ sensor model of :class:`casmm.loop.SampledLoop` and of a gains file's ``"sensor"
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -62,7 +65,7 @@ from casmm.modes import FORCE_MEASUREMENTS, check_mode
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, trajectory_function
 
-__all__ = ["MODES", "ENGINE_FORCE_MEASUREMENTS", "FORCE_SOURCES", "CascadeSettings", "EngineOptions",
+__all__ = ["MODES", "ENGINE_FORCE_MEASUREMENTS", "FORCE_SOURCES", "MAX_FORCE_DELAY", "CascadeSettings", "EngineOptions",
            "EngineLoop", "EngineResult", "EngineDiverged", "controller_function", "model_rate_function",
            "inverse_dynamics_function", "ENGINE_METRIC_KEYS", "run_engine", "engine_failure", "unwrap_heading"]
 
@@ -70,6 +73,8 @@ MODES = ("torque", "cascade")
 #: The engine has no sensor filter: the algebraic and the delayed force of the shared vocabulary.
 ENGINE_FORCE_MEASUREMENTS = tuple(m for m in FORCE_MEASUREMENTS if m != "filtered")
 FORCE_SOURCES = ("contact", "sensor")
+#: The largest ``EngineOptions.force_delay`` (control periods), as ``casmm.loop.sampled.MAX_DELAY``.
+MAX_FORCE_DELAY = 5
 
 #: A run is stopped (and reported as diverged) when the platform leaves the floor plane by more
 #: than this (m), tilts more than this (rad), or a torque exceeds this (N m).
@@ -93,6 +98,10 @@ class EngineOptions:
         the scene's contact time constant follows it, 4 steps).
     force_measurement : {"algebraic", "delayed"}
         See the module docstring.
+    force_delay : int
+        Samples (control periods) of the ``delayed`` measurement, 1..:data:`MAX_FORCE_DELAY`; the
+        controller at step k sees the force of step k - force_delay. Only for ``delayed``: any value
+        but the default 1 with ``algebraic`` is a ConfigError.
     force_source : {"contact", "sensor"}
         ``contact``: the engine's tip/wall contact force along the surface's normal
         (:func:`wall_contact`); ``sensor``: the tip force sensor along it (the x component on the
@@ -123,6 +132,7 @@ class EngineOptions:
     control_substeps: int = 1
     engine_substeps: int = 1
     force_measurement: str = "algebraic"
+    force_delay: int = 1
     force_source: str = "contact"
     torque_limit: tuple | None = (3.0, 3.0, 10.0, 10.0)
     noise_q: float = 0.0
@@ -143,6 +153,13 @@ class EngineOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 1 <= v <= 100):
                 raise ConfigError(f"EngineOptions.{name}: expected an integer in [1, 100], got {v!r}")
+        v = self.force_delay
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 1 <= v <= MAX_FORCE_DELAY):
+            raise ConfigError(f"EngineOptions.force_delay: expected an integer in [1, {MAX_FORCE_DELAY}], got {v!r}")
+        object.__setattr__(self, "force_delay", int(v))
+        if v != 1 and self.force_measurement != "delayed":
+            raise ConfigError(f"EngineOptions.force_delay: a delay of {v} samples needs force_measurement='delayed' "
+                              "(the algebraic loop has no delay)")
         if self.torque_limit is not None:
             bad = f"EngineOptions.torque_limit: expected 4 numbers or None, got {self.torque_limit!r}"
             try:
@@ -172,6 +189,8 @@ class EngineOptions:
                                              "seed", "disturbance", "mass_model")}
         if self.filter_tau is not None:    # (None: the record as before)
             out["filter_tau"] = self.filter_tau
+        if self.force_delay != 1:          # (1: the record as before)
+            out["force_delay"] = self.force_delay
         out["cascade"] = self.cascade.__dict__.copy() if self.mode == "cascade" else None
         for name, default in (("command_torque", "commanded"), ("arm_anti_windup", False)):
             if out["cascade"] and out["cascade"][name] == default:    # the default: the record as before
@@ -322,6 +341,8 @@ class _Run:
     cascade: CascadeState
     lam_last: float = 0.0
     lam_filt: float = 0.0
+    #: The last ``force_delay`` hold forces (``lam_last`` of steps k-d .. k-1), oldest first.
+    lam_hist: deque = field(default_factory=lambda: deque([0.0], maxlen=1))
     theta_prev: float | None = None
     turns: float = 0.0
 
@@ -451,7 +472,8 @@ class EngineLoop:
                     rate=_Fast(self.model_rate_fn), g=self.controller.gain_vector(gains), p_nom=P.vector(),
                     lim=lim, contact_phase=ref["contact_phase"][:, 0], logs=logs,
                     e0=np.asarray(self.controller.initial_state(), dtype=float),
-                    cascade=initial_cascade_state(sc.initial.q0, sc.initial.nu0, P.r_w, P.l))
+                    cascade=initial_cascade_state(sc.initial.q0, sc.initial.nu0, P.r_w, P.l),
+                    lam_hist=deque([0.0] * opts.force_delay, maxlen=opts.force_delay))
 
     def _step(self, mj, run: _Run, k: int) -> str | None:
         """Control step ``k``: plant -> measure -> control (force loop) -> actuate -> log -> hold ->
@@ -496,8 +518,10 @@ class EngineLoop:
 
         ``algebraic`` in contact: the law at ``lam = 0`` and ``lam = 1`` (it is affine in the
         force) and the fixed point of :func:`~casmm.engine.force_loop.solve_force_loop` (the last
-        force when it has none, with ``-evaluations`` logged); otherwise the law at the last engine
-        step's force. Noise on the force, then. Returns ``(lam_meas, evaluations, split)``.
+        force when it has none, with ``-evaluations`` logged); ``algebraic`` out of contact: the law
+        at the last engine step's force; ``delayed``: at the force of the engine step ``force_delay``
+        control periods back (:meth:`delayed_force`), then the filter. Noise on the force before the
+        filter. Returns ``(lam_meas, evaluations, split)``.
         """
         opts = self.options
         args = (meas.q_meas, meas.nu_meas, run.e0)
@@ -512,12 +536,19 @@ class EngineLoop:
             if opts.noise_force:
                 lam += run.rng.normal(0.0, opts.noise_force)
         else:
-            lam = run.lam_last + (run.rng.normal(0.0, opts.noise_force) if opts.noise_force else 0.0)
+            raw = self.delayed_force(run) if opts.force_measurement == "delayed" else run.lam_last
+            lam = raw + (run.rng.normal(0.0, opts.noise_force) if opts.noise_force else 0.0)
             if opts.filter_tau is not None:
                 beta = 1.0 - np.exp(-self.dt_control / opts.filter_tau)
                 run.lam_filt = lam = (1.0 - beta) * run.lam_filt + beta * lam
             split = AffineInForce.constant(*run.ctl(t, *args, lam, contact, run.g, run.p_nom))
         return lam, iters, split
+
+    @staticmethod
+    def delayed_force(run: _Run) -> float:
+        """The ``delayed`` measurement's raw force at step k: the force of the last engine step of
+        the hold of step ``k - force_delay`` (0 before ``t_0``); ``run.lam_last`` for a delay of 1."""
+        return run.lam_hist[0]
 
     def _engine_force(self, mj, run: _Run, meas: Measurement, x: float, split: AffineInForce) -> float:
         """``Lambda(x)``: the engine's force at ``t_k`` under the torque actuated for a measured ``x``
@@ -554,6 +585,7 @@ class EngineLoop:
             mj.mj_step2(m, d)
             run.lam_last = self._measured_force(run)     # the force that acted during this engine step
             lam_sum += run.lam_last
+        run.lam_hist.append(run.lam_last)                # the delayed measurement's buffer
         logs["lambda_h"][k] = lam_sum / self.options.engine_substeps
         logs["penetration"][k] = pen
         logs["engine_contact"][k] = float(touching)
