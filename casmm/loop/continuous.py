@@ -418,7 +418,9 @@ class ClosedLoop:
             g_prov = {"g": np.asarray(inp["g"], dtype=float).ravel().tolist()}
         prov = {"controller": self.controller.name, "gains": g_prov, "scenario": self.scenario.name,
                 "options": self.options.__dict__.copy(), "backend": backend, "dt": self.scenario.dt,
-                "scales": np.asarray(inp["scales"], dtype=float).ravel().tolist()}
+                "scales": np.asarray(inp["scales"], dtype=float).ravel().tolist(),
+                # the plant's base parameters: the metrics' J_jt takes the run's own geometry from here
+                "params": np.asarray(inp["p_plant"], dtype=float).ravel().tolist()}
         return SimResult(data=data, x=X, dt=self.scenario.dt, provenance=prov, wall_s=wall)
 
     def _divergence_message(self, X, k, inp) -> str:

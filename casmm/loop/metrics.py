@@ -18,6 +18,11 @@ And the self-motion the task-space laws leave free on the joint plant (6) (issue
 * ``heading_range`` (rad): ``max theta - min theta`` of the platform heading ``q[:, 2]``;
 * ``max_null_speed`` (rad/s): ``max_k |(I - J^+ J) nu_k|``, the Euclidean norm of the part of
   the joint rates ``nu`` (eq. (6)) that moves no task coordinate, ``J = J_jt`` (eq. (7)).
+
+``J_jt`` is evaluated with the run's own parameters: the loops record the plant's base parameter
+vector in ``provenance["params"]`` (:func:`run_param_vector`). A record without it (hand-built
+arrays, a run cached before the loops recorded it, the engine's results) falls back to the paper's
+robot (:meth:`RobotParams.paper`), which is what every such record so far was a run of.
 """
 
 from __future__ import annotations
@@ -27,10 +32,10 @@ import functools
 import numpy as np
 
 from casmm.model import model_functions
-from casmm.params import RobotParams
+from casmm.params import RobotParams, check_param_vector
 
-__all__ = ["compute_metrics", "self_motion_metrics", "null_speed", "METRIC_KEYS", "SELF_MOTION_KEYS",
-           "PAPER_TABLE6"]
+__all__ = ["compute_metrics", "self_motion_metrics", "null_speed", "task_jacobians", "run_param_vector",
+           "METRIC_KEYS", "SELF_MOTION_KEYS", "PAPER_TABLE6"]
 
 #: Keys printed by ``casmm simulate --json`` (issue contract), in order.
 METRIC_KEYS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec",
@@ -59,27 +64,71 @@ def _mapped_jacobian(n: int):
     return model_functions().J_jt.map(n)
 
 
-def task_jacobians(q) -> np.ndarray:
-    """``J_jt(q_k)`` (eq. (7)) for every sample, (n, 3, 4), by one mapped Function with the paper's geometry.
+def _param_vector(params) -> np.ndarray:
+    """``params`` as the 25-vector of the model Functions: a RobotParams, a vector, or None (the paper's)."""
+    if params is None:
+        return RobotParams.paper().vector()
+    if isinstance(params, RobotParams):
+        return params.vector()
+    return check_param_vector(params, "params")
+
+
+def run_param_vector(res) -> np.ndarray:
+    """The parameter vector (:data:`~casmm.params.PARAM_NAMES` order) a run's plant was built on.
+
+    ``res.provenance["params"]``, which :class:`~casmm.loop.ClosedLoop` and
+    :class:`~casmm.loop.SampledLoop` record (the plant's base parameters ``p_plant``: the true
+    plant's geometry, which the Section 4 disturbance does not perturb). A record without it
+    (hand-built arrays, an older cached run, an engine result) is taken as a run of the paper's
+    robot, :meth:`RobotParams.paper` — the only robot those records were made with.
+
+    Parameters
+    ----------
+    res : SimResult or any record with an optional ``provenance`` dict
+
+    Returns
+    -------
+    numpy.ndarray (25,)
+    """
+    prov = getattr(res, "provenance", None) or {}
+    p = prov.get("params") if isinstance(prov, dict) else None
+    return _param_vector(None if p is None else np.asarray(p, dtype=float))
+
+
+def task_jacobians(q, params=None) -> np.ndarray:
+    """``J_jt(q_k)`` (eq. (7)) for every sample, (n, 3, 4), by one mapped Function.
 
     ``J_jt`` depends on the geometry alone, which the Section 4 disturbance does not perturb, so
     these are the true plant's Jacobians on both test conditions.
+
+    Parameters
+    ----------
+    q : array (n, 5)
+        Configurations.
+    params : RobotParams or array (25,), optional
+        The robot whose geometry (``d, l, r_w, l_1, l_2``) ``J_jt`` is evaluated with; default the
+        paper's (:meth:`RobotParams.paper`). For a run, pass :func:`run_param_vector` of it.
+
+    Returns
+    -------
+    numpy.ndarray (n, 3, 4)
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n = q.shape[0]
     if n == 0:
         return np.zeros((0, 3, 4))
-    J = np.asarray(_mapped_jacobian(n)(q.T, RobotParams.paper().vector()))           # 3 x 4n
+    J = np.asarray(_mapped_jacobian(n)(q.T, _param_vector(params)))                  # 3 x 4n
     return J.reshape(3, n, 4).transpose(1, 0, 2)                                     # n x 3 x 4
 
 
-def null_speed(q, nu) -> np.ndarray:
+def null_speed(q, nu, params=None) -> np.ndarray:
     """``|(I - J^+ J) nu_k|`` per sample (rad/s): the speed of the joint motion no task coordinate sees.
 
     ``J = J_jt(q_k)`` (eq. (7)) is evaluated by one mapped CasADi Function over the run with the
-    paper's geometry (:meth:`RobotParams.paper`). ``J_jt`` depends on the geometry alone (``d``,
-    ``l``, ``r_w``, ``l_2``), which the Section 4 disturbance does not perturb (it varies masses
-    and frictions only), so the result is that of the true plant on both test conditions.
+    geometry of ``params`` (default the paper's, :meth:`RobotParams.paper`; :func:`compute_metrics`
+    passes the run's own, :func:`run_param_vector`). ``J_jt`` depends on the geometry alone (``d``,
+    ``l``, ``r_w``, ``l_1``, ``l_2``), which the Section 4 disturbance does not perturb (it varies
+    masses and frictions only), so the result is that of the true plant on both test conditions.
     ``I - J^+ J`` is the *Euclidean* (orthogonal) projector onto the null space of ``J``, not the
     dynamically consistent ``N`` the controller uses (casmm.control.null_space): a metric should
     not depend on a mass model.
@@ -90,6 +139,8 @@ def null_speed(q, nu) -> np.ndarray:
         Configurations ``[x, y, theta, theta1, theta2]``.
     nu : array (n, 4)
         Joint rates ``[thL', thR', th1', th2']``.
+    params : RobotParams or array (25,), optional
+        The robot's parameters (only its geometry enters); default the paper's.
 
     Returns
     -------
@@ -100,7 +151,7 @@ def null_speed(q, nu) -> np.ndarray:
     n = q.shape[0]
     if n == 0:
         return np.zeros(0)
-    J = task_jacobians(q)
+    J = task_jacobians(q, params)
     # full rank: I - J^+ J = c c^T / |c|^2 with c the generalised cross product of J's rows
     # (c_i = (-1)^i det(J without column i), J c = 0); a (near-)singular J falls back to pinv
     cof = np.stack([(-1) ** i * np.linalg.det(J[:, :, [j for j in range(4) if j != i]]) for i in range(4)], axis=1)
@@ -114,16 +165,17 @@ def null_speed(q, nu) -> np.ndarray:
     return out
 
 
-def self_motion_metrics(q, nu) -> dict:
+def self_motion_metrics(q, nu, params=None) -> dict:
     """``heading_range`` (rad) and ``max_null_speed`` (rad/s) of a run, :data:`SELF_MOTION_KEYS`.
 
     ``heading_range = max(q[:, 2]) - min(q[:, 2])`` (the heading is continuous in every loop; the
-    engine logs it unwrapped); ``max_null_speed = max_k`` :func:`null_speed`.
+    engine logs it unwrapped); ``max_null_speed = max_k`` :func:`null_speed` with ``params`` (the
+    robot's parameters, default the paper's).
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     if q.shape[0] == 0:
         return {"heading_range": 0.0, "max_null_speed": 0.0}
-    return {"heading_range": float(np.ptp(q[:, 2])), "max_null_speed": float(null_speed(q, nu).max())}
+    return {"heading_range": float(np.ptp(q[:, 2])), "max_null_speed": float(null_speed(q, nu, params).max())}
 
 
 def compute_metrics(res, self_motion: bool = True) -> dict:
@@ -132,7 +184,8 @@ def compute_metrics(res, self_motion: bool = True) -> dict:
     A record with ``q`` and ``nu`` (the continuous and sampled loops' results, the engine's) also
     gets :data:`SELF_MOTION_KEYS` (:func:`self_motion_metrics`) unless ``self_motion=False``: they
     need ``J_jt`` at every sample (~90 ms of a 12 s run, more than the run itself), which a search
-    that reads tracking metrics only does not.
+    that reads tracking metrics only does not. ``J_jt`` takes the run's own parameters
+    (:func:`run_param_vector`: ``provenance["params"]``, the paper's robot for a record without it).
     """
     X, Xd = res.X_T, res.X_d
     err = Xd - X
@@ -170,5 +223,5 @@ def compute_metrics(res, self_motion: bool = True) -> dict:
         q, nu = res.q, res.nu
     except (AttributeError, KeyError):  # a record without the configuration (engine views raise KeyError)
         return out
-    out.update(self_motion_metrics(q, nu))
+    out.update(self_motion_metrics(q, nu, run_param_vector(res)))
     return out

@@ -532,7 +532,9 @@ class SampledLoop:
         k = first_divergence(res.x)
         res.provenance.update(self.describe(), backend=backend, diverged_at=k,
                               gains=(gains or self.controller.gains).to_dict(), scales=inp["scales"].tolist(),
-                              wall=inp["wall"].tolist())
+                              wall=inp["wall"].tolist(),
+                              # the plant's base parameters: the metrics' J_jt takes the run's geometry from here
+                              params=np.asarray(inp["p_plant"], dtype=float).ravel().tolist())
         if check and k is not None:
             raise DivergenceError(f"sampled loop diverged at t = {t0 + k * self.dt:.4f} s "
                                      f"({self.describe_short()})")

@@ -57,8 +57,9 @@ MASS_KEYS = ("m_p", "m_1", "m_2", "m_sensor", "I_p_xx", "I_p_yy", "I_p_zz", "I_w
 FRICTION_KEYS = ("f_1", "f_2")
 #: Compliant wall stiffnesses a scenario may ask for (N/m), the issue's range.
 WALL_STIFFNESS_RANGE = (1e3, 1e7)
-#: Force-sensor delays (samples) of the scenario sets.
-DELAYS = (1, 2)
+#: Force-sensor delays (samples) a scenario may ask for: every sampled sensor SampledLoop builds
+#: (casmm.loop.sampled.MAX_DELAY = 5; the scenario layer cannot import the loop, a test checks they agree).
+DELAYS = (1, 2, 3, 4, 5)
 
 
 def surface_preset(name: str) -> Surface:
@@ -157,8 +158,11 @@ class SampledScenario:
     noise_std: float = 0.0
 
     def __post_init__(self):
-        if self.condition not in PAPER_CONDITION_SCALES or isinstance(self.condition, bool):
-            raise ConfigError(f"condition: expected 1 or 2 (the paper's test conditions), got {self.condition!r}")
+        # 1 and 2 are the paper's conditions; a design's set numbers its own conditions 1..N
+        # (casmm.design: SampledProblem(condition_scales=...) gives their scales)
+        if isinstance(self.condition, bool) or not isinstance(self.condition, int) or not 1 <= self.condition <= 99:
+            raise ConfigError(f"condition: expected 1 or 2 (the paper's test conditions), or a design's condition "
+                              f"number 1..99, got {self.condition!r}")
         if self.draw is not None:
             object.__setattr__(self, "draw", _num("draw", self.draw, 0, 2**32 - 1, integer=True))
         object.__setattr__(self, "mass_spread", _num("mass_spread", self.mass_spread, 0.0, 0.9))
@@ -174,7 +178,7 @@ class SampledScenario:
             raise ConfigError("wall_stiffness: only for contact = 'compliant' (the scheduled wall is rigid)")
         object.__setattr__(self, "wall_zeta", _num("wall_zeta", self.wall_zeta, 0.0, 10.0))
         if self.delay not in DELAYS or isinstance(self.delay, bool):
-            raise ConfigError(f"delay: expected 1 or 2 samples, got {self.delay!r}")
+            raise ConfigError(f"delay: expected a whole number of samples in [1, {max(DELAYS)}], got {self.delay!r}")
         rate = _num("rate", self.rate, 100.0, 100_000.0)
         n = PaperTrajectory().T3 * rate
         if abs(n - round(n)) > 1e-9 * n:
@@ -195,7 +199,17 @@ class SampledScenario:
         return 1.0 / self.rate
 
     def scenario(self) -> Scenario:
-        """The casmm :class:`Scenario`: the condition on the surface at the control rate."""
+        """The casmm :class:`Scenario`: the condition on the surface at the control rate.
+
+        Raises
+        ------
+        ConfigError
+            A condition number beyond the paper's two (it names a design's condition, whose scenario
+            the design builds).
+        """
+        if self.condition not in PAPER_CONDITION_SCALES:
+            raise ConfigError(f"condition {self.condition}: the paper has conditions 1 and 2; a design's condition "
+                              "is built from the design (casmm.design)")
         sc = replace(Scenario.paper(self.condition), dt=self.dt)
         return scenario_on(sc, self.surface)
 

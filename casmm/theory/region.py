@@ -21,6 +21,8 @@ import numpy as np
 
 from casmm.control.gains import Gains
 from casmm.errors import ConfigError
+from casmm.loop.metrics import run_param_vector
+from casmm.params import RobotParams
 from casmm.scenario import Scenario
 from casmm.theory.error_model import N_Z, error_model, gain_inputs
 
@@ -94,12 +96,25 @@ class ConfigurationRegion:
 
     @classmethod
     def from_result(cls, result, delta: float = DEFAULT_DELTA, cos_min: float = COS_THETA2_MIN, source=None,
-                    theta2_margin: float | None = None, scenario: Scenario | None = None):
+                    theta2_margin: float | None = None, scenario: Scenario | None = None,
+                    params: RobotParams | None = None):
         """The tube around a :class:`~casmm.loop.SimResult`'s configuration path.
 
         With ``scenario``, the theta_2 range also covers the desired configurations (the
         fibers of ``u_d(t)`` at the reference internal coordinates), so that ``z = 0`` is
         admissible at every t: the region the *task* visits, not only the run.
+
+        Parameters
+        ----------
+        result : SimResult
+        delta, cos_min, source, theta2_margin
+            As the attributes.
+        scenario : Scenario, optional
+        params : RobotParams, optional
+            The robot whose fibers ``u(q) = u_d(t)`` are projected on (geometry). Default: the
+            run's own (:func:`casmm.loop.metrics.run_param_vector`: ``provenance["params"]``, the
+            paper's robot for a record without it), so a tube around another robot's run is not
+            completed with the paper robot's fibers.
         """
         prov = result.provenance
         src = source or f"simulated run: scenario {prov.get('scenario')}, gains {prov.get('gains')}"
@@ -109,7 +124,9 @@ class ConfigurationRegion:
             em = error_model(scenario)
             tt = t[::10]
             gains = Gains.from_dict(prov["gains"]) if "gains" in prov else Gains.paper()
-            g, p, _ = gain_inputs(gains, None, scenario)
+            g, p, _ = gain_inputs(gains, params, scenario)
+            if params is None:
+                p = run_param_vector(result)     # the run's robot (equal to the paper's for its runs)
             qd, res = em.project_to_fiber(q[::10].T, tt, np.zeros((N_Z, tt.size)), g, p)
             extra = qd[:, res < 1e-9].T
         return cls(t=t, q=q, delta=float(delta), cos_min=float(cos_min), source=src, theta2_margin=theta2_margin,

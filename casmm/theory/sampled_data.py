@@ -49,16 +49,16 @@ LOADED_CONTACT = (3.5, 8.5)
 CONTACT_END = 9.0
 
 
-def path_inertias(scenario, every=20):
+def path_inertias(scenario, every=20, params: RobotParams | None = None):
     """True-plant ``M_ST`` along the continuous-time reference run (ClosedLoop) of ``scenario``.
 
     Returns t, q, contact flag, the true M_ST (Section 4 perturbed masses at t,
     :func:`casmm.scenario.true_plant`) and the tip normal mass ``1 / (M_ST^-1)_33``, every
-    ``every``-th sample.
+    ``every``-th sample. ``params`` is the robot, run and inertias alike (default the paper's).
     """
-    res = ClosedLoop(RobustController(), scenario).run()
+    res = ClosedLoop(RobustController(), scenario, params=params).run()
     red = reduced_functions(scenario.surface)
-    p = RobotParams.paper().vector()
+    p = (params or RobotParams.paper()).vector()
     ts, ps = ca.SX.sym("t"), ca.SX.sym("p", len(p))
     scales = (scenario.disturbance.ext_scale, scenario.disturbance.unc_scale)
     p_true = ca.Function("p_true", [ts, ps], [true_plant(ts, ps, scales)[0]])
@@ -228,11 +228,14 @@ def fit_growth(dev, delay):
     return float(np.exp(slope / block))
 
 
-def tau_noise_gain(gains: Gains, q, scenario) -> float:
-    """|d tau / d lambda_h| (N m per N of force-sensor error) at a contact configuration."""
+def tau_noise_gain(gains: Gains, q, scenario, params: RobotParams | None = None) -> float:
+    """|d tau / d lambda_h| (N m per N of force-sensor error) at a contact configuration.
+
+    ``params`` is the controller's nominal model (default the paper robot's).
+    """
     f = controller_step_function(RobustController(gains), scenario)
     lam = ca.MX.sym("l")
-    args = [q, np.zeros(4), lam, 6.0, 1e-3, np.zeros(3), gain_vector(gains), RobotParams.paper().vector()]
+    args = [q, np.zeros(4), lam, 6.0, 1e-3, np.zeros(3), gain_vector(gains), (params or RobotParams.paper()).vector()]
     J = ca.Function("J", [lam], [ca.jacobian(f(*args)[0], lam)])
     return float(np.linalg.norm(np.array(J(0.0))))
 

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from casmm.control.gains import Gains
+from casmm.errors import ConfigError
 from casmm.loop import SimOptions
 from casmm.model import reduced_functions
 from casmm.params import PARAM_NAMES, RobotParams
@@ -31,10 +32,13 @@ __all__ = ["TrajectoryCheck", "trajectory_check", "cross_term_along"]
 
 
 @functools.lru_cache(maxsize=8)
-def _vdot_function(scenario, options):
+def _vdot_function(scenario, options, params=None):
     """``(x, t, g, p, scales, contact) -> (V, Vdot, z, udd)``: V of (30) and its exact time derivative
-    along the simulator's own closed-loop right-hand side (chain rule through ``ClosedLoop.rhs``)."""
-    loop = closed_loop(scenario, options)
+    along the simulator's own closed-loop right-hand side (chain rule through ``ClosedLoop.rhs``).
+
+    ``p`` is an input, so the Function is the same for every robot; ``params`` (part of the cache
+    key) only picks the cached loop :func:`trajectory_check` already uses, so no second loop is built."""
+    loop = closed_loop(scenario, options, params)
     em = error_model(scenario)
     x = ca.SX.sym("x", loop.n_x)
     t = ca.SX.sym("t")
@@ -179,14 +183,23 @@ def trajectory_check(result, gains: Gains, scenario: Scenario, curves: BoundCurv
 
     Samples at the contact switches and the reference velocity jumps (t = T1, T2, one step either
     side) are excluded from the pointwise counts: V jumps there (docs/theory.md).
+
+    ``params`` (default the paper's robot) is the robot ``result`` is a run of: its loop gives the
+    closed-loop states at the samples (initial state, the task plant's velocities) and its
+    parameters enter V, V' and the bounds; pass the same robot the run was simulated with.
     """
     options = options or SimOptions()
-    loop = closed_loop(scenario, options)
+    loop = closed_loop(scenario, options, params)
+    p_run = (getattr(result, "provenance", None) or {}).get("params")
+    if p_run is not None and not np.array_equal(np.asarray(p_run, dtype=float), loop.params.vector()):
+        # V, V' of one robot along another robot's run would be numbers of neither
+        raise ConfigError("trajectory_check: result is a run of another robot than params (its "
+                          "provenance['params'] differ); pass the RobotParams it was simulated with")
     em = error_model(scenario)
     g, p, scales = gain_inputs(gains, params, scenario)
     xs = _states_at_samples(loop, result)
     n = len(result.t)
-    F = _vdot_function(scenario, options).map(n)
+    F = _vdot_function(scenario, options, params).map(n)
     V, Vdot, Z, udd = (np.asarray(v) for v in F(xs.T, result.t[None, :], g, p, scales, result.contact[None, :]))
     V, Vdot = V.ravel(), Vdot.ravel()
     vid, nN, nNd = (np.asarray(v).ravel() for v in em.vdot.map(n)(result.t[None, :], Z, result.q.T, g, p, scales))

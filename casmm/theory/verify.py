@@ -32,21 +32,22 @@ __all__ = ["verify", "METRICS"]
 METRICS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tv_tauL", "tv_tauR", "tv_tau1", "tv_tau2", "tec", "peak_tau")
 
 
-def _region(gains, scenario, options, delta, cos_min, say):
-    """Simulate ``gains`` (or, if they diverge, the paper's gains): the run, its RK4 stability, Q(t)."""
+def _region(gains, scenario, options, delta, cos_min, params, say):
+    """Simulate ``gains`` (or, if they diverge, the paper's gains) on the robot ``params``: the run,
+    its RK4 stability, Q(t)."""
     say(f"simulating {scenario.name} with the gains")
-    run, diverged = run_for_region(gains, scenario, options)
+    run, diverged = run_for_region(gains, scenario, options, params)
     if diverged:
         # the constants need a configuration tube: the paper gains' run of the same task
         say(f"the run diverges ({diverged[:80]}...); using the paper gains' run for the region")
         stab = {"diverged": diverged}
         src = "paper gains' run (the verified gains diverge in simulation)"
     else:
-        stab = closed_loop(scenario, options).stability(run, gains=gains)
+        stab = closed_loop(scenario, options, params).stability(run, gains=gains)
         src = None
     region = ConfigurationRegion.from_result(run, delta=DEFAULT_DELTA if delta is None else delta,
                                              cos_min=COS_THETA2_MIN if cos_min is None else cos_min, scenario=scenario,
-                                             source=src)
+                                             source=src, params=params)
     return run, stab, diverged, region
 
 
@@ -110,6 +111,8 @@ def verify(gains: Gains, scenario: Scenario | None = None, *, certificates=CERTI
         The region's tube half-width and ``cos theta_2`` floor (defaults of :mod:`casmm.theory.region`).
     options : SimOptions, optional
     params : RobotParams, optional
+        The robot (default the paper's): the run that defines Q(t) and is checked along, the
+        bound constants and the certificates are all this robot's.
     progress : callable, optional
         Called with one-line progress messages.
     linear_exact_kw : dict, optional
@@ -123,7 +126,7 @@ def verify(gains: Gains, scenario: Scenario | None = None, *, certificates=CERTI
     say = progress or (lambda msg: None)
     scenario = scenario or Scenario.paper(1)
     t_start = time.perf_counter()
-    run, stab, diverged, region = _region(gains, scenario, options, delta, cos_min, say)
+    run, stab, diverged, region = _region(gains, scenario, options, delta, cos_min, params, say)
     z0 = initial_z(gains, scenario, params)
     z0n = float(np.linalg.norm(z0))
     curves, s_grid, rho_sampled_z0 = _curves(gains, scenario, region, z0n, n_samples, optimize, n_starts, seed,
@@ -165,4 +168,6 @@ def verify(gains: Gains, scenario: Scenario | None = None, *, certificates=CERTI
         "metrics": {k: m[k] for k in METRICS},
         "wall_s": time.perf_counter() - t_start,
     }
+    if params is not None:   # (None: the paper robot's report, its keys unchanged)
+        out["params"] = params.to_dict()
     return jsonable(out)

@@ -67,12 +67,12 @@ def test_thetadot_alias():
 
 # ---------------------------------------------------------------- self-motion (issue 12)
 
-def _jacobians(q):
+def _jacobians(q, params=None):
     """``J_jt`` at each row of ``q``, one plain evaluation per row (independent of the mapped one)."""
     from casmm.model import model_functions
     from casmm.params import RobotParams
 
-    p = RobotParams.paper().vector()
+    p = (params or RobotParams.paper()).vector()
     return [np.asarray(model_functions().J_jt(qk, p)) for qk in q]
 
 
@@ -151,3 +151,72 @@ def test_self_motion_false_leaves_out_only_the_self_motion_keys():
     full, fast = compute_metrics(res), compute_metrics(res, self_motion=False)
     assert set(full) - set(fast) == set(SELF_MOTION_KEYS)
     assert all(fast[k] == full[k] or (np.isnan(fast[k]) and np.isnan(full[k])) for k in fast if k != "wall_s")
+
+
+# ---------------------------------------------------------------- the run's own robot (not the paper's)
+
+def _other_robot():
+    """A robot whose J_jt differs from the paper's: longer links (l_1, l_2), a heavier platform."""
+    from casmm.params import RobotParams
+
+    return RobotParams.paper().replace(m_p=1.3 * 10.57, l_1=1.2 * 0.365, l_2=1.2 * 0.2025)
+
+
+def test_task_jacobians_and_null_speed_take_the_given_geometry():
+    from casmm.loop.metrics import null_speed, task_jacobians
+
+    my = _other_robot()
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-1.0, 1.0, (50, 5))
+    Js = _jacobians(q, my)
+    assert np.array_equal(task_jacobians(q, my), np.array(Js))
+    assert np.array_equal(task_jacobians(q, my.vector()), task_jacobians(q, my))
+    assert np.array_equal(task_jacobians(q), np.array(_jacobians(q)))            # default: the paper's
+    null = np.array([np.linalg.svd(J)[2][-1] for J in Js])
+    speed = rng.uniform(0.1, 3.0, q.shape[0])
+    nu = speed[:, None] * null
+    assert np.allclose(null_speed(q, nu, my), speed, rtol=0, atol=NULL_SPEED_TOL)
+    # the paper's geometry sees another null space: part of my null motion moves its task
+    assert np.abs(null_speed(q, nu) - speed).max() > 1e-4
+
+
+def test_compute_metrics_takes_the_geometry_of_the_run_provenance():
+    """``provenance["params"]`` (what the loops record) sets J_jt; a record without it is the paper robot's."""
+    from casmm.loop.metrics import run_param_vector
+    from casmm.params import RobotParams
+
+    my = _other_robot()
+    res = _result()
+    res.data["q"][:, 3] = 0.3
+    res.data["q"][:, 4] = -0.2
+    n_my = np.linalg.svd(_jacobians(res.data["q"][[0]], my)[0])[2][-1]
+    res.data["nu"][:] = 2.5 * n_my
+    assert np.array_equal(run_param_vector(res), RobotParams.paper().vector())    # no provenance: the paper's
+    paper = compute_metrics(res)["max_null_speed"]
+    res.provenance["params"] = my.vector().tolist()
+    assert np.array_equal(run_param_vector(res), my.vector())
+    assert compute_metrics(res)["max_null_speed"] == pytest.approx(2.5, abs=NULL_SPEED_TOL)
+    assert abs(paper - 2.5) > 1e-6
+
+
+def test_runs_of_another_robot_record_it_and_their_metrics_use_it():
+    """The continuous and the sampled loop record p_plant in the provenance; the task plant (14) has no
+    self-motion (nu = J^+ X', eq. (8)), so the null speed of a run of ``my`` on ``my``'s own J_jt is
+    round-off, where the paper's J_jt would report the run's joint motion as self-motion."""
+    from dataclasses import replace
+
+    from casmm.control import RobustController
+    from casmm.loop import ClosedLoop, SampledLoop
+    from casmm.loop.metrics import null_speed
+    from casmm.scenario import PaperTrajectory, Scenario
+
+    my = _other_robot()
+    sc = replace(Scenario.paper(1), trajectory=PaperTrajectory(T1=0.1, T2=0.2, T3=0.3))
+    runs = [ClosedLoop(RobustController(), sc, params=my).run(),
+            SampledLoop(RobustController(), sc, delay=1, params=my).run(n_steps=90)]   # free motion (t < T1)
+    for res in runs:
+        assert res.provenance["params"] == my.vector().tolist()
+        m = res.metrics()
+        assert m["max_null_speed"] < 1e-9
+        assert m["max_null_speed"] == float(null_speed(res.q, res.nu, my).max())
+        assert null_speed(res.q, res.nu).max() > 0.1                               # the paper's geometry

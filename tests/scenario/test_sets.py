@@ -44,11 +44,13 @@ def test_json_and_toml_files_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("entry, match", [
-    ({"condition": 3}, "condition: expected 1 or 2"),
+    ({"condition": 0}, "condition: expected 1 or 2"),
+    ({"condition": True}, "condition: expected 1 or 2"),
     ({"contact": "compliant"}, "wall_stiffness: a compliant wall needs"),
     ({"contact": "compliant", "wall_stiffness": 1e9}, r"wall_stiffness: expected a value in \[1000, 1e\+07\]"),
     ({"wall_stiffness": 1e5}, "wall_stiffness: only for contact = 'compliant'"),
-    ({"delay": 3}, "delay: expected 1 or 2"),
+    ({"delay": 6}, r"delay: expected a whole number of samples in \[1, 5\]"),
+    ({"delay": 0}, r"delay: expected a whole number of samples in \[1, 5\]"),
     ({"rate": 777.7}, "rate: T3 = 12 s must be a whole number"),
     ({"surface": "sphere"}, "surface: expected one of"),
     ({"mass_spread": 1.5}, "mass_spread"),
@@ -117,3 +119,17 @@ def test_member_scenario_carries_rate_and_condition():
     sc = m.scenario()
     assert sc.dt == 5e-4 and sc.disturbance == Scenario.paper(2).disturbance
     assert replace(m, draw=3).name.startswith("c2-draw3-rigid-d1-2000Hz-tilted")
+
+
+def test_delays_are_the_sampled_loops():
+    from casmm.loop.sampled import MAX_DELAY
+    from casmm.scenario.sets import DELAYS
+
+    assert DELAYS == tuple(range(1, MAX_DELAY + 1))
+
+
+def test_a_design_condition_number_has_no_paper_scenario():
+    from casmm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="the paper has conditions 1 and 2"):
+        SampledScenario(condition=3).scenario()

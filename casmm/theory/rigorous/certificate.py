@@ -33,6 +33,7 @@ from flint import arb, fmpq
 
 from casmm.control.gains import Gains
 from casmm.errors import ConfigError
+from casmm.params import RobotParams
 from casmm.scenario import Scenario
 from casmm.theory.certificates.base import xi_blocks
 from casmm.theory.error_model import error_model, gain_inputs
@@ -376,11 +377,16 @@ def _versions() -> dict:
 
 
 def certificate_document(cert: RigorousCertificate, gains: Gains, scenario_name: str, region: ConfigurationRegion,
-                         t_range, budget: int) -> dict:
-    """The JSON document of a certificate file (schema :data:`SCHEMA`)."""
+                         t_range, budget: int, params=None) -> dict:
+    """The JSON document of a certificate file (schema :data:`SCHEMA`).
+
+    ``params`` (a RobotParams, None: the paper's robot) is the robot the certificate was proved
+    for; a non-None one is written as ``"params"`` so that :func:`check_certificate` re-proves it
+    for the same robot (a file without the key is the paper robot's, as every earlier file).
+    """
     lo, hi = t_range
     keep = (region.t >= lo - 0.01) & (region.t <= hi + 0.01)
-    return {"schema": SCHEMA, "certificate": cert.name, "rigorous": cert.rigorous, "valid": cert.valid,
+    doc = {"schema": SCHEMA, "certificate": cert.name, "rigorous": cert.rigorous, "valid": cert.valid,
             "gains": gains.to_dict(), "scenario": scenario_name,
             "region": {"t": region.t[keep].tolist(), "q": region.q[keep].tolist(), "delta": region.delta,
                        "cos_min": region.cos_min, "theta2_range": list(region.theta2_range),
@@ -397,6 +403,9 @@ def certificate_document(cert: RigorousCertificate, gains: Gains, scenario_name:
                       "listed: natural, mean-value, affine; pencil = inverse-free eigenvalue bounds of M_ST from "
                       "M_j, J_jt, JJt, T); exact rational LDL^T; the region is a superset of Q(t) (fiber dropped)",
             "expressions_digest": cert.constants["enclosures"]["expressions_digest"], "versions": _versions()}
+    if params is not None:   # (None: the paper robot's file, its keys unchanged)
+        doc["params"] = params.to_dict()
+    return doc
 
 
 def write_certificate(path, doc: dict) -> None:
@@ -429,12 +438,19 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
     ``>=`` proved, the claimed ``m_lo`` ``<=`` proved), re-encloses ``V0``, re-checks the
     certificate's condition with the *claimed* constants (and, for sdp, the file's rational P and
     multipliers: the solver output is only a witness) and requires the claimed eps to be implied.
+    The robot is the file's ``"params"`` (:func:`certificate_document`), the paper's without it.
     """
     failed = []
     try:
         gains = Gains.from_dict(doc["gains"])
     except (ConfigError, KeyError, TypeError, ValueError) as e:
         return {"accepted": False, "failed": [f"gains: {e}"]}
+    params = None
+    if doc.get("params") is not None:
+        try:
+            params = RobotParams.paper().replace(**doc["params"])
+        except (ConfigError, TypeError, ValueError) as e:
+            return {"accepted": False, "failed": [f"params: {e}"]}
     scenario = Scenario.preset(doc["scenario"])
     rg = doc["region"]
     region = ConfigurationRegion(t=np.asarray(rg["t"], float), q=np.asarray(rg["q"], float), delta=float(rg["delta"]),
@@ -449,7 +465,7 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
     pc = prove_constants(gains, scenario, region, t_range=t_range, budget=int(budget or doc.get("budget", 200)),
                          theta2_tube=None if tube2 is None else float(tube2),
                          forms=tuple(doc.get("forms") or ("natural", "mean_value", "affine")),
-                         hull_split=bool(doc.get("hull_split", False)))
+                         hull_split=bool(doc.get("hull_split", False)), params=params)
     proved = _claimed_constants(pc)
     claimed = {k: float(v) for k, v in doc["constants"].items()}
     for k in ("rho_lin", "rho_quad", "Nd", "m_hi"):
@@ -457,7 +473,7 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
             failed.append(f"constant {k}: claimed {claimed.get(k)} is below the proved bound {proved[k]}")
     if not claimed.get("m_lo", math.inf) <= proved["m_lo"]:
         failed.append(f"constant m_lo: claimed {claimed.get('m_lo')} is above the proved lower bound {proved['m_lo']}")
-    init = initial_enclosure(gains, scenario)
+    init = initial_enclosure(gains, scenario, params)
     s = float(doc["ball_radius"])
     if not init["norm_z0_upper"] <= s:
         failed.append(f"region: ||z(t0)|| <= {init['norm_z0_upper']:.4g} is not inside the ball s = {s:.4g}")
@@ -468,7 +484,7 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
         if not doc.get("P"):
             res = {"ok": False, "failed": ["sdp: the file has no P"]}
         else:
-            res = _sdp_from_strings(gains, claimed, s, doc["P"], doc["multipliers"], scenario, None, init)
+            res = _sdp_from_strings(gains, claimed, s, doc["P"], doc["multipliers"], scenario, params, init)
     else:
         res = {"ok": False, "failed": [f"certificate {name!r}: no rigorous check"]}
     failed += [f"{name}: {f}" for f in res["failed"]]
@@ -484,23 +500,24 @@ def check_certificate(doc: dict, budget: int | None = None) -> dict:
 
 def prove_certificate_for_gains(gains: Gains, name: str = "analytic", scenario: Scenario | None = None,
                                 budget: int = 200, t_range=None, proof_tube: float | None = None,
-                                witness=None) -> RigorousCertificate:
+                                witness=None, params: RobotParams | None = None) -> RigorousCertificate:
     """:func:`prove_certificate` on the region of ``gains``' own run (``casmm tune --require-certificate``).
 
     The region is :meth:`ConfigurationRegion.from_result` of :func:`~casmm.theory.runs.run_for_region`
     (the paper gains' run if these diverge), with ``delta = proof_tube`` and the theta_2 tube when
-    ``proof_tube`` is given. Keep a gain set only if the result's ``rigorous`` is True.
+    ``proof_tube`` is given. Keep a gain set only if the result's ``rigorous`` is True. ``params``
+    is the robot (default the paper's): its run, region and constants.
     """
     from casmm.theory.runs import run_for_region
 
     scenario = scenario or Scenario.paper(1)
-    run, _ = run_for_region(gains, scenario)
+    run, _ = run_for_region(gains, scenario, params=params)
     if proof_tube is None:
-        region = ConfigurationRegion.from_result(run, scenario=scenario)
+        region = ConfigurationRegion.from_result(run, scenario=scenario, params=params)
     else:
-        region = ConfigurationRegion.from_result(run, scenario=scenario, delta=proof_tube)
+        region = ConfigurationRegion.from_result(run, scenario=scenario, delta=proof_tube, params=params)
     return prove_certificate(gains, name, scenario, region, t_range=t_range, budget=budget, witness=witness,
-                             theta2_tube=proof_tube)
+                             theta2_tube=proof_tube, params=params)
 
 
 #: Constants that do not depend on the gains (M_ST and N_d are functions of t and q alone): proved once
@@ -508,9 +525,10 @@ def prove_certificate_for_gains(gains: Gains, name: str = "analytic", scenario: 
 GAIN_FREE_NAMES = ("Nd", "m_hi")
 
 
-def _unbounded(name: str, gains: Gains, scenario: Scenario, unbounded: dict, pc: ProvedConstants) -> RigorousCertificate:
+def _unbounded(name: str, gains: Gains, scenario: Scenario, unbounded: dict, pc: ProvedConstants,
+               params=None) -> RigorousCertificate:
     """The not-proved result for a gain set whose region has a gain-free constant unbounded within the budget."""
-    init = initial_enclosure(gains, scenario)
+    init = initial_enclosure(gains, scenario, params)
     what = ", ".join(f"{n} (point value {b.lower:.4g}, {b.n_boxes} boxes)" for n, b in unbounded.items())
     return RigorousCertificate(name=name, valid=False, rigorous=False, eps1=math.inf, eps2=0.0, eps3=math.inf,
                                s=float(init["norm_z0_upper"]),
@@ -520,7 +538,8 @@ def _unbounded(name: str, gains: Gains, scenario: Scenario, unbounded: dict, pc:
 
 
 def prove_certificates_for_gains(gain_sets, name: str = "analytic", scenario: Scenario | None = None,
-                                 budget: int = 30, progress=None) -> list[RigorousCertificate]:
+                                 budget: int = 30, progress=None,
+                                 params: RobotParams | None = None) -> list[RigorousCertificate]:
     """:func:`prove_certificate_for_gains` for many gain sets, sharing what does not depend on the gains.
 
     Gain sets whose runs give the same region (e.g. every one that diverges: the paper gains' run)
@@ -541,6 +560,8 @@ def prove_certificates_for_gains(gain_sets, name: str = "analytic", scenario: Sc
         Branch-and-bound boxes per constant.
     progress : callable, optional
         Called with one line per proof.
+    params : RobotParams, optional
+        The robot (default the paper's): the runs, regions and constants of every proof.
 
     Returns
     -------
@@ -556,16 +577,16 @@ def prove_certificates_for_gains(gain_sets, name: str = "analytic", scenario: Sc
     shared: dict = {}
     out = []
     for i, gains in enumerate(gain_sets):
-        run, diverged = run_for_region(gains, scenario)
+        run, diverged = run_for_region(gains, scenario, params=params)
         # the region is the run's: every diverging gain set shares the paper gains' run
         key = "paper" if diverged else json.dumps(gains.to_dict(), sort_keys=True)
-        region = ConfigurationRegion.from_result(run, scenario=scenario)
+        region = ConfigurationRegion.from_result(run, scenario=scenario, params=params)
         if key not in shared:
-            pc = prove_constants(gains, scenario, region, names=GAIN_FREE_NAMES, budget=budget)
+            pc = prove_constants(gains, scenario, region, names=GAIN_FREE_NAMES, budget=budget, params=params)
             shared[key] = (pc, {n: pc.bounds[n] for n in GAIN_FREE_NAMES if not math.isfinite(pc.bounds[n].upper)})
         pc, unbounded = shared[key]
-        cert = (_unbounded(name, gains, scenario, unbounded, pc) if unbounded else
-                prove_certificate(gains, name, scenario, region, budget=budget))
+        cert = (_unbounded(name, gains, scenario, unbounded, pc, params) if unbounded else
+                prove_certificate(gains, name, scenario, region, budget=budget, params=params))
         if progress:
             progress(f"[{i + 1} gain sets] {name}: rigorous={cert.rigorous} ({'; '.join(cert.failed)[:100]})")
         out.append(cert)

@@ -34,7 +34,7 @@ __all__ = ["stiff_run", "window_statement"]
 RTOL, ATOL = 1e-10, 1e-12
 
 
-def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) -> dict:
+def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301, params=None) -> dict:
     """The robust controller's free-motion closed loop on ``[0, t_end]`` by Radau (any stiffness).
 
     Parameters
@@ -47,6 +47,8 @@ def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) 
         End of the window (s).
     n_out : int
         Output samples, uniform on ``[0, t_end]``.
+    params : RobotParams, optional
+        The robot (default the paper's).
 
     Returns
     -------
@@ -61,7 +63,7 @@ def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) 
     T1 = float(scenario.trajectory.T1)
     if not 0.0 < t_end < T1:
         raise ConfigError(f"t_end: expected 0 < t_end < T1 = {T1} s (free motion), got {t_end!r}")
-    loop = closed_loop(scenario)
+    loop = closed_loop(scenario, params=params)
     inp = loop.inputs(gains)
     args = (inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"], 0.0)
 
@@ -78,7 +80,7 @@ def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) 
     ts = np.linspace(0.0, t_end, n_out)
     xs = sol.sol(ts).T
     em = error_model(scenario)
-    g, p, _ = gain_inputs(gains, None, scenario)
+    g, p, _ = gain_inputs(gains, params, scenario)
     npl = loop.plant.n_x
     Cu = xi_blocks(gains)[3]                                        # u_d - u = Cu xi
     qs, err = [], []
@@ -91,11 +93,12 @@ def stiff_run(gains: Gains, scenario: Scenario, t_end: float, n_out: int = 301) 
 
 
 def window_statement(gains: Gains, scenario: Scenario | None = None, window: float = 0.002, delta: float = 1e-4,
-                     budget: int = 30, forms=("natural", "mean_value", "pencil")) -> dict:
+                     budget: int = 30, forms=("natural", "mean_value", "pencil"), params=None) -> dict:
     """Prove the analytic certificate on ``[0, window]`` around the gains' own run and compare with it.
 
     The tube is ``delta`` on theta, theta_1 and theta_2 around :func:`stiff_run` of the gains
-    (simulated 50 % past the window so the tube's interpolation covers it).
+    (simulated 50 % past the window so the tube's interpolation covers it). ``params`` is the
+    robot (a RobotParams, default the paper's): the run and the proof alike.
 
     Returns
     -------
@@ -106,11 +109,11 @@ def window_statement(gains: Gains, scenario: Scenario | None = None, window: flo
         end), ``inside`` (fraction of the run's samples in the tube: 1 by construction, checked).
     """
     scenario = scenario or Scenario.paper(1)
-    run = stiff_run(gains, scenario, 1.5 * window)
+    run = stiff_run(gains, scenario, 1.5 * window, params=params)
     region = ConfigurationRegion(t=run["t"], q=run["q"], delta=delta, theta2_margin=delta,
                                  source=f"Radau run of the gains on [0, {1.5 * window:g}] s ({scenario.name})")
     cert = prove_certificate(gains, "analytic", scenario, region, t_range=(0.0, window), budget=budget,
-                             forms=tuple(forms), hull_split=True, theta2_tube=delta)
+                             forms=tuple(forms), hull_split=True, theta2_tube=delta, params=params)
     on = run["t"] <= window
     t, err = run["t"][on], run["u_err"][on]
     bound = (cert.eps1 * np.exp(-cert.eps2 * t) + cert.eps3) if cert.rigorous else np.full(t.size, np.inf)

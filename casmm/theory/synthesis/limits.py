@@ -48,13 +48,46 @@ from casmm.scenario.conditions import Scenario
 from casmm.scenario.trajectories import trajectory_function
 
 __all__ = ["LimitOptions", "TrackingLimit", "optimal_tracking", "resimulate", "closed_loop_window",
-           "acceleration_capacity", "relaxed_lower_bound", "AXES"]
+           "acceleration_capacity", "relaxed_lower_bound", "limits_for_robot", "AXES"]
 
 #: World-axis name -> row of X_T (task-space order y, z, x, eq. (40)).
 AXES = {"x": 2, "y": 0, "z": 1}
 
 #: Baumgarte rate passed to the plant ODE (unused in free motion, contact = 0).
 _BETA = 20.0
+
+
+def _check_params(params) -> None:
+    if params is not None and not isinstance(params, RobotParams):
+        raise ConfigError(f"params: expected a RobotParams or None, got {type(params).__name__}")
+
+
+def limits_for_robot(limits: ActuatorLimits | None, params: RobotParams | None) -> ActuatorLimits | None:
+    """``limits`` for the robot ``params``: re-derived when they are the paper robot's derived ones.
+
+    :meth:`ActuatorLimits.from_params` computes the wheels' normal load (hence the traction limit)
+    from the robot's masses; a default derived from the paper's masses would silently give another
+    robot the paper robot's traction. Limits equal to ``ActuatorLimits.from_params(tau_max=...,
+    mu=...)`` of the paper's robot are re-derived with the same motor limits and friction for
+    ``params``; any other limits (set by hand, None, or ``params`` None) are returned as they are.
+
+    Parameters
+    ----------
+    limits : ActuatorLimits or None
+    params : RobotParams or None
+        None: the paper's robot (``limits`` unchanged).
+
+    Returns
+    -------
+    ActuatorLimits or None
+        ``limits`` itself when nothing is re-derived.
+    """
+    _check_params(params)
+    if params is None or limits is None:
+        return limits
+    if limits == ActuatorLimits.from_params(tau_max=limits.tau_max, mu=limits.mu):
+        return ActuatorLimits.from_params(params, tau_max=limits.tau_max, mu=limits.mu)
+    return limits
 
 
 @dataclass(frozen=True)
@@ -74,10 +107,14 @@ class LimitOptions:
     weights : 3 floats
         Weights of the squared error on the world axes ``(x, y, z)``; ``(1, 0, 0)`` minimises RMSE_x alone.
     limits : ActuatorLimits
-        Torque limits (default the engine's, with traction).
+        Torque limits (default the engine's, with traction; with ``params``, limits derived from the
+        paper robot's masses are re-derived for that robot, :func:`limits_for_robot`).
     hessian : {"exact", "limited-memory"}
         IPOPT's Hessian.
     max_iter : int
+    params : RobotParams, optional
+        The robot (default :meth:`RobotParams.paper`): the plant, its true plant at t and the
+        initial state of every function of this module that takes these options.
     """
 
     condition: int = 1
@@ -88,6 +125,7 @@ class LimitOptions:
     limits: ActuatorLimits = field(default_factory=ActuatorLimits.from_params)
     hessian: str = "exact"
     max_iter: int = 500
+    params: RobotParams | None = None
 
     def __post_init__(self):
         if self.condition not in (1, 2):
@@ -109,6 +147,9 @@ class LimitOptions:
             raise ConfigError(f"LimitOptions.limits: expected an ActuatorLimits, got {self.limits!r}")
         if self.hessian not in ("exact", "limited-memory"):
             raise ConfigError(f"LimitOptions.hessian: expected 'exact' or 'limited-memory', got {self.hessian!r}")
+        if self.params is not None and not isinstance(self.params, RobotParams):
+            raise ConfigError(f"LimitOptions.params: expected a RobotParams or None, got {self.params!r}")
+        object.__setattr__(self, "limits", limits_for_robot(self.limits, self.params))
 
     @property
     def h(self) -> float:
@@ -134,11 +175,13 @@ class TrackingLimit:
 
 
 @functools.lru_cache(maxsize=4)
-def _interval_function(rk4_steps: int) -> ca.Function:
-    """``F(x, tau, t0, h, scales) -> x(t0 + h)``: RK4 on the joint plant (6), free motion, true plant at t."""
+def _interval_function(rk4_steps: int, params: RobotParams | None = None) -> ca.Function:
+    """``F(x, tau, t0, h, scales) -> x(t0 + h)``: RK4 on the joint plant (6) of the robot ``params``
+    (None: the paper's; part of the cache key, its values are constants of the Function), free
+    motion, true plant at t."""
     sc = Scenario.paper(1)
     plant = make_plant("joint", sc.surface)
-    p = ca.DM(RobotParams.paper().vector())
+    p = ca.DM((params or RobotParams.paper()).vector())
     x, u, t, s, h = (ca.SX.sym("x", plant.n_x), ca.SX.sym("tau", 4), ca.SX.sym("t"), ca.SX.sym("scales", 2),
                      ca.SX.sym("h"))
 
@@ -156,10 +199,11 @@ def _interval_function(rk4_steps: int) -> ca.Function:
     return ca.Function("casmm_limit_interval", [x, u, t, h, s], [xk], {"cse": True})
 
 
-def _setup(condition: int):
+def _setup(condition: int, params: RobotParams | None = None):
+    _check_params(params)
     sc = Scenario.paper(condition)
     plant = make_plant("joint", sc.surface)
-    p = RobotParams.paper().vector()
+    p = (params or RobotParams.paper()).vector()
     x0 = plant.initial_state(sc.initial.q0, np.asarray(sc.initial.nu0), p)
     desired = trajectory_function(sc.trajectory, sc.surface)
     scales = np.array([sc.disturbance.ext_scale, sc.disturbance.unc_scale])
@@ -188,11 +232,11 @@ def optimal_tracking(options: LimitOptions | None = None, initial_torque=None) -
         minimum error (module docstring for what it does and does not prove).
     """
     o = options or LimitOptions()
-    sc, p, x0, desired, scales = _setup(o.condition)
+    sc, p, x0, desired, scales = _setup(o.condition, o.params)
     N, h = o.n_intervals, o.h
     tg = np.arange(N + 1) * h
     Xd = np.hstack([np.asarray(desired(ti)[0]) for ti in tg])     # (3, N+1), X_T order
-    F = _interval_function(o.rk4_steps).map(N)
+    F = _interval_function(o.rk4_steps, o.params).map(N)
     X_T = model_functions().X_T.map(N + 1)
     lim = o.limits.tau_lim
     opti = ca.Opti()
@@ -238,11 +282,11 @@ def resimulate(result: TrackingLimit, dt: float = 1e-3) -> dict:
     grid was too coarse for the plant.
     """
     o = result.options
-    _, p, x, desired, scales = _setup(o.condition)
+    _, p, x, desired, scales = _setup(o.condition, o.params)
     sub = int(round(o.h / dt))
     if sub < 1 or abs(sub * dt - o.h) > 1e-12:
         raise ConfigError(f"dt: expected a divisor of the shooting interval {o.h} s, got {dt!r}")
-    F = _interval_function(1)
+    F = _interval_function(1, o.params)
     X_T = model_functions().X_T
     sq = np.zeros(3)
     for k in range(o.n_intervals):
@@ -259,6 +303,7 @@ def closed_loop_window(options: LimitOptions, gains=None, filter_tau: float | No
 
     Joint plant, 1 kHz, force delayed one sample and filtered (the loop that ships); default the
     embedded study's hand gains and filter. A feasible closed loop: on a fine enough grid the optimum is not worse.
+    The robot is ``options.params`` (default the paper's).
     """
     from casmm.control import RobustController
     from casmm.loop import SampledLoop
@@ -266,7 +311,8 @@ def closed_loop_window(options: LimitOptions, gains=None, filter_tau: float | No
 
     sc = Scenario.paper(options.condition)
     lp = SampledLoop(RobustController(), sc, plant="joint", delay=1,
-                     filter_tau=HAND_FILTER_TAU if filter_tau is None else filter_tau, limits=options.limits)
+                     filter_tau=HAND_FILTER_TAU if filter_tau is None else filter_tau, limits=options.limits,
+                     params=options.params)
     n = int(round(options.horizon / lp.dt))
     res = lp.run(gains=gains or HAND_GAINS, n_steps=n)
     err = _world((np.asarray(res.data["X_d"]) - np.asarray(res.data["X_T"])).T)
@@ -275,17 +321,20 @@ def closed_loop_window(options: LimitOptions, gains=None, filter_tau: float | No
             "tau": tau, "dt": lp.dt}
 
 
-def acceleration_capacity(condition: int, t, states, axis: str = "x", limits: ActuatorLimits | None = None) -> np.ndarray:
+def acceleration_capacity(condition: int, t, states, axis: str = "x", limits: ActuatorLimits | None = None,
+                          params: RobotParams | None = None) -> np.ndarray:
     """Largest ``|d^2/dt^2 X_axis|`` of the tip any torque within the limits gives at each state (m/s^2).
 
     From (6) and (7): ``X'' = J M_j^-1 (B_j tau - C_j nu - N_j - d_j) + J' nu`` (true plant at t),
     linear in tau, so the maximum over the torque box is ``sum_i |(J M_j^-1 B_j)_{a,i}| tau_lim,i``
     plus the modulus of the torque-free part. Evaluated at the given states only: the maximum over
     states a trajectory visits is an *estimate* of the bound :func:`relaxed_lower_bound` needs.
+    ``params`` is the robot (default the paper's; the default limits are derived from its masses).
     """
-    lim = (limits or ActuatorLimits.from_params()).tau_lim
+    _check_params(params)
+    lim = (limits or ActuatorLimits.from_params(params)).tau_lim
     f = model_functions()
-    _, p, _, _, scales = _setup(condition)
+    _, p, _, _, scales = _setup(condition, params)
     row = AXES[axis]
     out = []
     for tk, x in zip(np.atleast_1d(t), np.atleast_2d(states)):
@@ -302,18 +351,19 @@ def acceleration_capacity(condition: int, t, states, axis: str = "x", limits: Ac
 
 
 def relaxed_lower_bound(condition: int, a_max: float, horizon: float = 3.0, axis: str = "x",
-                        dt: float = 1e-3) -> float:
+                        dt: float = 1e-3, params: RobotParams | None = None) -> float:
     """``sum_k dist(X_d(t_k), [X_0 - a t_k^2 / 2, X_0 + a t_k^2 / 2])^2 dt`` over ``t_k = k dt < horizon`` (m^2 s).
 
     A tip that starts at rest (Table 5) with ``|X''| <= a_max`` is inside that interval at every
     t_k, whatever the controller; so this *proves* a lower bound on the window's sum of squared
     errors — for a tip whose acceleration never exceeds ``a_max``. It is only as good as ``a_max``
     (:func:`acceleration_capacity` estimates it); divided by T3 and square-rooted it bounds that
-    axis' RMSE_p from below.
+    axis' RMSE_p from below. ``params`` is the robot whose initial tip position ``X_0`` is used
+    (default the paper's).
     """
     if not (isinstance(a_max, (int, float)) and a_max > 0):
         raise ConfigError(f"a_max: expected an acceleration > 0 (m/s^2), got {a_max!r}")
-    _, p, x0, desired, _ = _setup(condition)
+    _, p, x0, desired, _ = _setup(condition, params)
     row = AXES[axis]
     X0 = float(np.asarray(model_functions().X_T(x0[0:5], p))[row, 0])
     t = np.arange(int(round(horizon / dt))) * dt

@@ -109,10 +109,12 @@ def initial_stiffness(loop, gains: Gains) -> dict:
 
 
 @functools.lru_cache(maxsize=8)
-def _null_space_loop(scenario: Scenario, options: SimOptions, mode: str, gains: NullSpaceGains) -> ClosedLoop:
-    """The robust law plus the null-space term on ``scenario`` (built once per process, like
-    :func:`casmm.theory.runs.closed_loop`); its base gains stay a runtime input."""
-    return ClosedLoop(with_null_space(RobustController(), mode, gains), scenario, options)
+def _null_space_loop(scenario: Scenario, options: SimOptions, mode: str, gains: NullSpaceGains,
+                     params: RobotParams | None = None) -> ClosedLoop:
+    """The robust law plus the null-space term on ``scenario`` for the robot ``params`` (None: the
+    paper's; part of the cache key), built once per process like :func:`casmm.theory.runs.closed_loop`;
+    its base gains stay a runtime input."""
+    return ClosedLoop(with_null_space(RobustController(), mode, gains), scenario, options, params)
 
 
 # ====================================================================== the robot problem
@@ -142,6 +144,11 @@ class RobotProblem:
         gains only. ``off`` (default): the paper's law, the problem as before.
     null_space_gains : NullSpaceGains, optional
         Default :class:`~casmm.control.gains.NullSpaceGains` (``psi_d``: the paper's initial heading).
+    n_samples : int
+        Sampled states of the bound curves of :meth:`certify` and :meth:`rho_at_z0`.
+    params : RobotParams, optional
+        The robot (default :meth:`RobotParams.paper`): every simulation, ``tau0``, region,
+        certificate and objective of the problem is this robot's.
     """
 
     def __init__(self, scenarios=None, options=None, certify_scenario=None, certificate_kw=None,
@@ -165,6 +172,8 @@ class RobotProblem:
         self.certificate_kw = dict(certificate_kw or {})
         self.switch_integrator = switch_integrator
         self.n_samples = n_samples
+        if params is not None and not isinstance(params, RobotParams):
+            raise ConfigError(f"params: expected a RobotParams or None, got {type(params).__name__}")
         self.params = params
         self._cache = {}
 
@@ -175,21 +184,24 @@ class RobotProblem:
         if self.null_space != "off":  # (off: the record of the paper's law, unchanged)
             ns = self.null_space_gains
             out["null_space"] = {"mode": self.null_space, "k_ns": ns.k_ns, "k_psi": ns.k_psi, "psi_d": ns.psi_d}
+        if self.params is not None:   # (None: the paper robot's record, unchanged)
+            out["params"] = self.params.to_dict()
         return out
 
     def loop(self, scenario: Scenario, options: SimOptions | None = None) -> ClosedLoop:
         """The cached closed loop every simulation and objective of the search uses on ``scenario``:
-        the robust law's (:func:`casmm.theory.runs.closed_loop`), plus the null-space term if set."""
+        the robust law's (:func:`casmm.theory.runs.closed_loop`), plus the null-space term if set,
+        on the problem's robot :attr:`params`."""
         opts = options or self.options
         if self.null_space == "off":
-            return closed_loop(scenario, opts)
-        return _null_space_loop(scenario, opts, self.null_space, self.null_space_gains)
+            return closed_loop(scenario, opts, self.params)
+        return _null_space_loop(scenario, opts, self.null_space, self.null_space_gains, self.params)
 
     def _region_run(self, gains: Gains, scenario: Scenario):
         """``(run, diverged)`` whose configuration path is the region Q(t) (:func:`run_for_region`),
         simulated with the null-space term when it is on (it moves the platform heading, so the tube)."""
         if self.null_space == "off":
-            return run_for_region(gains, scenario, self.options)
+            return run_for_region(gains, scenario, self.options, self.params)
         loop = self.loop(scenario)
         try:
             return loop.run(gains=gains), ""
@@ -273,7 +285,7 @@ class RobotProblem:
         # configuration tube of the paper's run of the same task
         run, diverged = self._region_run(gains, sc)
         src = "paper gains' run (these gains diverge in simulation)" if diverged else None
-        region = ConfigurationRegion.from_result(run, scenario=sc, source=src)
+        region = ConfigurationRegion.from_result(run, scenario=sc, source=src, params=self.params)
         z0 = initial_z(gains, sc, self.params)
         curves = bound_curves_sampled(gains, sc, region, default_s_grid([np.linalg.norm(z0)]), n=self.n_samples,
                                       params=self.params)
@@ -282,11 +294,12 @@ class RobotProblem:
         return method.certify(inputs, **kw)
 
     def rho_at_z0(self, gains: Gains) -> float:
-        """Sampled ``rho(||z(t0)||)`` (depends on the alphas only) on the paper's own tube."""
+        """Sampled ``rho(||z(t0)||)`` (depends on the alphas only) on the tube of the paper gains' run
+        (of the problem's robot)."""
         sc = self.certify_scenario
-        ref = reference_run(Gains.paper(), sc, self.options) if self.null_space == "off" else \
+        ref = reference_run(Gains.paper(), sc, self.options, params=self.params) if self.null_space == "off" else \
             self.loop(sc).run(gains=Gains.paper())
-        region = ConfigurationRegion.from_result(ref, scenario=sc)
+        region = ConfigurationRegion.from_result(ref, scenario=sc, params=self.params)
         z0n = float(np.linalg.norm(initial_z(gains, sc, self.params)))
         return bound_curves_sampled(gains, sc, region, [z0n], n=self.n_samples, params=self.params).rho(z0n)
 

@@ -48,9 +48,11 @@ from casmm.errors import ConfigError
 from casmm.loop.adjoint import horizon_adjoint, interleave_seeds
 from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
+from casmm.params import RobotParams
 from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory._json import jsonable
 from casmm.theory.sampled_data import CHATTER_TOL, loaded_contact_chatter, wall_damping
+from casmm.theory.synthesis.limits import limits_for_robot
 from casmm.theory.synthesis.problem import SEARCH_METRICS, TuneResult, gains_from_vector
 from casmm.theory.synthesis.tracking import TimeBudget, gain_entry_names, smooth_peak, tracking_metrics
 
@@ -111,7 +113,9 @@ class SampledSetup:
     Parameters
     ----------
     limits : ActuatorLimits or None
-        Torque saturation in the loop (default :meth:`ActuatorLimits.from_params`).
+        Torque saturation in the loop (default :meth:`ActuatorLimits.from_params`: the paper
+        robot's wheel load; a :class:`SampledProblem` with ``params`` re-derives limits derived
+        so for its robot, :func:`~casmm.theory.synthesis.limits.limits_for_robot`).
     n_steps : int or None
         Samples simulated per scenario (None: the whole 12 s; fewer for tests).
     weights : tuple of (metric, weight)
@@ -175,20 +179,29 @@ def substeps_for(member: SampledScenario) -> int:
 
 
 @functools.lru_cache(maxsize=64)
-def _loop(scenario, dt, delay, contact, substeps, limits) -> SampledLoop:
+def _loop(scenario, dt, delay, contact, substeps, limits, params=None) -> SampledLoop:
+    # params (a hashable RobotParams, None = the paper's) is part of the key: one loop per robot
     return SampledLoop(RobustController(), scenario, dt=dt, substeps=substeps, delay=delay, filter_tau=HAND_FILTER_TAU,
-                       contact=contact, limits=limits, force_noise=True, filter_input=True)
+                       contact=contact, limits=limits, force_noise=True, filter_input=True, params=params)
 
 
-def loop_for(member: SampledScenario, setup: SampledSetup) -> SampledLoop:
+def loop_for(member: SampledScenario, setup: SampledSetup, params: RobotParams | None = None) -> SampledLoop:
     """The (cached) sampled loop of one scenario: noise and filter coefficient as runtime inputs.
 
     Built on condition 1's scenario at the member's rate and surface: the condition only sets the
     disturbance scales, a runtime input (:meth:`SampledProblem._args` passes the member's), so both
     conditions share one loop and one compiled objective.
+
+    Parameters
+    ----------
+    member : SampledScenario
+    setup : SampledSetup
+    params : RobotParams, optional
+        The nominal robot (default the paper's): the controller's model ``p_ctrl`` and the initial
+        state of the loop.
     """
     base = replace(member, condition=1, draw=None, noise_std=0.0).scenario()
-    return _loop(base, member.dt, member.delay, member.contact, substeps_for(member), setup.limits)
+    return _loop(base, member.dt, member.delay, member.contact, substeps_for(member), setup.limits, params)
 
 
 def wall_of(member: SampledScenario) -> tuple[float, float]:
@@ -326,10 +339,17 @@ class SampledProblem:
         Of the log-sum-exp aggregate (objective units).
     alpha : float
         CVaR level (the worst ``1 - alpha`` of the scenarios).
+    params : RobotParams, optional
+        The nominal robot (default :meth:`RobotParams.paper`, the problem as before bit for bit):
+        the loops' controller model ``p_ctrl`` and initial state, the nominal the members' draws
+        perturb (:meth:`SampledScenario.plant_params`), and the wheel load of the setup's limits
+        when they are derived from the paper robot's masses (:func:`limits_for_robot`; the
+        effective setup is :attr:`setup`).
     """
 
     def __init__(self, scenarios: ScenarioSet, setup: SampledSetup | None = None, reference=None,
-                 aggregate: str = "lse", temperature: float = 0.05, alpha: float = 0.75):
+                 aggregate: str = "lse", temperature: float = 0.05, alpha: float = 0.75,
+                 params: RobotParams | None = None):
         if not isinstance(scenarios, ScenarioSet):
             raise ConfigError(f"scenarios: expected a ScenarioSet, got {type(scenarios).__name__}")
         if aggregate not in AGGREGATES:
@@ -338,21 +358,33 @@ class SampledProblem:
             raise ConfigError(f"temperature: expected a number > 0, got {temperature!r}")
         if not (isinstance(alpha, (int, float)) and 0 <= alpha < 1):
             raise ConfigError(f"alpha: expected a CVaR level in [0, 1), got {alpha!r}")
-        self.scenarios, self.setup = scenarios, setup or SampledSetup()
+        if params is not None and not isinstance(params, RobotParams):
+            raise ConfigError(f"params: expected a RobotParams or None, got {type(params).__name__}")
+        self.params = params
+        setup = setup or SampledSetup()
+        limits = limits_for_robot(setup.limits, params)
+        if limits is not setup.limits:      # the paper robot's derived limits, re-derived for this robot
+            setup = replace(setup, limits=limits)
+        self.scenarios, self.setup = scenarios, setup
         self.how, self.temperature, self.alpha = aggregate, float(temperature), float(alpha)
         self.reference = reference or (HAND_GAINS, HAND_FILTER_TAU)
         self._funs, self._sim = {}, {}
         self.refs = None
 
     # ---------------------------------------------------------------- building blocks
+    def loop(self, member) -> SampledLoop:
+        """The (cached) sampled loop of ``member`` on the problem's robot (:func:`loop_for`)."""
+        return loop_for(member, self.setup, self.params)
+
     def n_steps(self, member) -> int:
-        lp = loop_for(member, self.setup)
+        lp = self.loop(member)
         return lp.n_steps if self.setup.n_steps is None else min(self.setup.n_steps, lp.n_steps)
 
     def _args(self, member):
-        lp = loop_for(member, self.setup)
+        lp = self.loop(member)
         N = self.n_steps(member)
-        inp = lp.inputs(params_plant=member.plant_params(), wall=wall_of(member), noise_std=member.noise_std,
+        inp = lp.inputs(params_plant=member.plant_params(nominal=self.params), wall=wall_of(member),
+                        noise_std=member.noise_std,
                         seed=member.draw or 0, n_steps=N, scales=self._scales(member))
         return [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :]]
 
@@ -364,7 +396,7 @@ class SampledProblem:
     def function(self, member, gradient: bool = True, peak: bool = True) -> ca.Function:
         """The member's objective Function (compiled with the setup's backend; one per loop structure).
         ``peak=False``: without the peak ratio's gradient (:func:`sampled_objective`'s ``peak_gradient``)."""
-        lp = loop_for(member, self.setup)
+        lp = self.loop(member)
         peak = bool(peak) and gradient
         key = (id(lp), self.n_steps(member), gradient, peak)
         if key not in self._funs:
@@ -428,11 +460,12 @@ class SampledProblem:
     # ---------------------------------------------------------------- simulation
     def simulate(self, member, gains: Gains, filter_tau: float, n_steps: int | None = None):
         """A :class:`SimResult` of ``gains`` with ``filter_tau`` on ``member`` (``check=False``)."""
-        lp = loop_for(member, self.setup)
+        lp = self.loop(member)
         N = self.n_steps(member) if n_steps is None else n_steps
         return lp.run(backend=self.setup.backend, gains=gains, wall=wall_of(member), n_steps=N, check=False,
                       scales=self._scales(member),
-                      params_plant=member.plant_params(), noise_std=member.noise_std, seed=member.draw or 0,
+                      params_plant=member.plant_params(nominal=self.params), noise_std=member.noise_std,
+                      seed=member.draw or 0,
                       filter_tau=filter_tau)
 
     def saturated(self, member, res) -> tuple[float, int | None]:
@@ -524,11 +557,14 @@ class SampledProblem:
     def describe(self) -> dict:
         """The problem's settings (a result's provenance)."""
         st = self.setup
-        return jsonable({"scenarios": self.scenarios.to_dict(), "limits": st.limits.to_dict() if st.limits else None,
-                         "n_steps": st.n_steps, "weights": dict(st.weights), "backend": st.backend,
-                         "rmse_target": st.rmse_target, "rmse_penalty": st.rmse_penalty,
-                         "aggregate": self.how, "temperature": self.temperature, "alpha": self.alpha,
-                         "reference": {"gains": self.reference[0].to_dict(), "filter_tau": self.reference[1]}})
+        out = {"scenarios": self.scenarios.to_dict(), "limits": st.limits.to_dict() if st.limits else None,
+               "n_steps": st.n_steps, "weights": dict(st.weights), "backend": st.backend,
+               "rmse_target": st.rmse_target, "rmse_penalty": st.rmse_penalty,
+               "aggregate": self.how, "temperature": self.temperature, "alpha": self.alpha,
+               "reference": {"gains": self.reference[0].to_dict(), "filter_tau": self.reference[1]}}
+        if self.params is not None:   # (None: the paper robot's record, unchanged)
+            out["params"] = self.params.to_dict()
+        return jsonable(out)
 
 
 # ====================================================================== the searches

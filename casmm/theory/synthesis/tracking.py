@@ -130,7 +130,8 @@ def _scenario_objectives(problem, weights, refs, method, say) -> list:
     """One :func:`tracking_objective` per scenario; generated C when the problem's backend is compiled
     and the search is SLSQP (IPOPT differentiates the objective symbolically again, so it keeps the
     VM Functions)."""
-    loop = getattr(problem, "loop", lambda sc: closed_loop(sc, problem.options))  # the problem's loop (null space)
+    # the problem's loop (its null-space term, its robot); a problem without one: the robust law's on its params
+    loop = getattr(problem, "loop", lambda sc: closed_loop(sc, problem.options, getattr(problem, "params", None)))
     if getattr(problem, "backend", "vm") == "compiled" and method == "slsqp":
         # value and gradient in one generated-C call (the reverse sweep stays a loop in C)
         say("compiling the tracking objective and its gradient (cached on disk afterwards)")

@@ -453,3 +453,62 @@ def test_gain_sets_with_bounded_gain_free_constants_get_their_own_proof(monkeypa
     assert rc.prove_certificates_for_gains([GAINS, GAINS], budget=2) == ["proof", "proof"] and seen == [GAINS, GAINS]
     with pytest.raises(ConfigError, match="certificate: expected 'analytic'"):
         rc.prove_certificates_for_gains([GAINS], name="sdp")
+
+
+# ---------------------------------------------------------------------- another robot than the paper's
+def test_a_certificate_of_another_robot_records_it_and_is_re_proved_for_it(proved, monkeypatch):
+    """The file of a non-paper robot carries ``params``; the checker re-proves for that robot (a file
+    without the key is the paper robot's); a bad ``params`` is refused by name."""
+    import casmm.theory.rigorous.certificate as rc
+    from casmm.params import RobotParams
+
+    my = RobotParams.paper().replace(l_1=1.2 * 0.365, l_2=1.2 * 0.2025)
+    sc, reg, cert, doc = proved
+    assert "params" not in doc
+    mine = certificate_document(cert, GAINS, "paper-1", reg, WINDOW, BUDGET, params=my)
+    assert mine["params"] == my.to_dict()
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def spy(*args, **kw):          # the robot the re-proof is for; the proof itself is not needed here
+        seen.append(kw.get("params"))
+        raise Stop
+
+    monkeypatch.setattr(rc, "prove_constants", spy)
+    for d in (doc, json.loads(json.dumps(mine))):
+        with pytest.raises(Stop):
+            check_certificate(d)
+    assert seen == [None, my]
+    bad = dict(mine, params={**mine["params"], "l_1": -1.0})
+    res = check_certificate(bad)
+    assert not res["accepted"] and res["failed"][0].startswith("params:")
+
+
+def test_proofs_over_many_gain_sets_use_the_given_robot(monkeypatch):
+    import dataclasses
+
+    import casmm.theory.rigorous.certificate as rc
+    from casmm.params import RobotParams
+    from casmm.scenario import PaperTrajectory
+    from casmm.theory.rigorous.intervals import BnBResult
+
+    my = RobotParams.paper().replace(l_1=1.2 * 0.365, l_2=1.2 * 0.2025)
+    short = dataclasses.replace(Scenario.paper(1), trajectory=PaperTrajectory(T1=0.1, T2=0.2, T3=0.3))
+    finite = BnBResult(upper=10.0, lower=9.0, n_boxes=1, where=[], exhausted=False)
+    robots, regions = [], []
+
+    def constants(gains, scenario, region, **kw):
+        robots.append(kw.get("params"))
+        regions.append(region)
+        return rc.ProvedConstants(bounds={n: finite for n in kw["names"]}, t_range=(0, 1), region={}, digest="",
+                                  wall_s=0.0)
+
+    monkeypatch.setattr(rc, "prove_constants", constants)
+    monkeypatch.setattr(rc, "prove_certificate", lambda gains, name, *a, **kw: robots.append(kw.get("params")))
+    rc.prove_certificates_for_gains([Gains.paper()], scenario=short, budget=2, params=my)
+    assert robots == [my, my]
+    run, _ = run_for_region(Gains.paper(), short, params=my)
+    assert np.array_equal(regions[0].q, run.q)            # the tube of my robot's run
