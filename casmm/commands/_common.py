@@ -282,10 +282,10 @@ def scenario_for_condition(condition: str, design=None):
         raise CliError(f"--condition {condition}: {str(exc).splitlines()[0].removeprefix('condition: ')}") from None
 
 
-def add_design_option(p) -> None:
-    """Add ``--design FILE|paper`` (read by :func:`design_from_options`)."""
+def add_design_option(p, help: str | None = None) -> None:
+    """Add ``--design FILE|paper`` (read by :func:`design_from_options`); ``help`` replaces the default text."""
     p.add_argument("--design", metavar="FILE", default=None, type=path_arg("a design file or 'paper'"),
-                   help="the robot, surface, trajectory, conditions, sensor and limits (a casmm design file, "
+                   help=help or "the robot, surface, trajectory, conditions, sensor and limits (a casmm design file, "
                         "`casmm init FILE`; docs/your-robot.md) or 'paper'. Default: the paper preset, with "
                         "the --gains file's sensor and limits if it records them. Options given here override "
                         "the file, and the output says so")

@@ -146,7 +146,7 @@ def run_design(design, controller, scenario, args, notes):
             opts = design.continuous_options(args.plant, args.contact, args.substeps)
         except ConfigError as exc:
             if args.force_measurement is None:
-                raise CliError(f"--loop continuous: {str(exc).splitlines()[0]}") from None
+                raise CliError(f"--loop continuous: {str(exc).splitlines()[0]} (--loop sampled)") from None
             opts = None
         if args.force_measurement is not None:
             from dataclasses import replace as _replace

@@ -5,6 +5,9 @@ from __future__ import annotations
 import re
 
 from casmm.commands._common import (
+    add_design_option,
+    design_from_options,
+    gains_from_option,
     out_dir,
     path_arg,
     print_json,
@@ -47,12 +50,20 @@ def add_parser(sub) -> None:
     p.add_argument("--report-name", default="sweep", metavar="NAME",
                    help="file names in --report-to: NAME.md and NAME.png (default sweep, the report `make reproduce` "
                         "regenerates; e.g. sweep_full for the full 10,000-run sweep)")
+    add_design_option(p, help="the robot, scenario, sensor and limits to sweep (a casmm design file, `casmm init "
+                              "FILE`, or 'paper'); overrides the spec's `design` entry, and the output notes it. "
+                              "Default: the spec's design, or the paper preset for a spec without one "
+                              "(docs/sweep.md, 'A sweep of your robot')")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.add_argument("--json", action="store_true", help="print a summary as one JSON object (schema casmm-sweep-1)")
+    p.add_argument("--json", action="store_true", help="print a summary as one JSON object (schema casmm-sweep-1; "
+                                                       "\"design\": the design's name, digest and source, or null "
+                                                       "for a spec without one)")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    import sys
+
     from casmm.errors import CliError
     from casmm.sweep.executors import run_sweep
     from casmm.sweep.report import failure_mask, load_columns, write_report
@@ -66,7 +77,23 @@ def _run(args) -> int:
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", args.report_name):
         raise CliError(f"--report-name: expected letters, digits, '-' or '_' (e.g. sweep_full), got "
                        f"{args.report_name[:40]!r}")
-    spec = load_spec(args.spec)
+    from casmm.sweep.design import spec_design_entry
+
+    notes = []
+    if args.design is not None:
+        design, notes = design_from_options(args)
+        was = spec_design_entry(args.spec)
+        notes.append(f"--design {args.design} overrides the spec's "
+                     + (f"design {was!r}" if was is not None else "paper preset (the spec names no design)"))
+        spec = load_spec(args.spec, design=design)
+    else:
+        spec = load_spec(args.spec)
+    if spec.design is not None and spec.gains != "default":
+        recorded = gains_from_option(spec.gains, spec.controller)[1].get("design")
+        if isinstance(recorded, dict) and recorded.get("digest") not in (None, spec.design.digest) and not args.quiet:
+            print(f"casmm sweep: warning: {spec.gains} was tuned for design {recorded.get('name')!r} "
+                  f"({recorded['digest']}); this sweep uses design {spec.design.name!r} ({spec.design.digest})",
+                  file=sys.stderr)
     if args.n is not None:
         spec = spec.with_n(args.n)
     out = out_dir(args.out)
@@ -84,10 +111,22 @@ def _run(args) -> int:
     n = int(cols["index"].size)
     doc.update(name=spec.name, stored=n, diverged=int((cols["diverged_at"] == cols["diverged_at"]).sum()),
                failed=int(fail.sum()), failure_probability=float(fail.sum() / n) if n else float("nan"),
-               report=paths)
+               report=paths, design=None if spec.design is None else spec.design.record(),
+               loop="sampled" if spec.sampled else "continuous", limits_applied=spec.limits_applied)
+    if spec.design is not None and spec.horizon is not None:
+        notes.append(f"the spec's horizon {list(spec.horizon)} s moves the design's Table 3 (T3 = "
+                     f"{spec.design.trajectory.T3:g} s)")
+    if spec.design is not None and spec.design.limits is not None and not spec.limits_applied:
+        notes.append("limits not applied: the continuous loop has ideal actuators (a spec with a [sampled] table "
+                     "runs the sampled loop, which applies them)")
+    doc["notes"] = notes
     if args.json:
         print_json(doc, "casmm-sweep-1")
     else:
+        if spec.design is not None:
+            print(spec.design.summary())
+        for note in notes:
+            print(f"note: {note}")
         print(f"sweep {spec.name}: {n} of {spec.n} samples stored in {out} ({summary.computed} computed now, "
               f"{summary.reused} reused, {summary.wall_s:.1f} s); diverged {doc['diverged']}, failed {doc['failed']}")
         if paths:

@@ -16,7 +16,9 @@ from pathlib import Path
 from casmm.commands._common import (
     EXIT_NEGATIVE,
     EXIT_OK,
+    add_design_option,
     add_null_space_option,
+    design_from_options,
     gains_from_option,
     gains_spec,
     null_space_from_options,
@@ -114,6 +116,22 @@ def _scenario_set(spec: str, rate, delay, option: str, surface=None):
     return sset
 
 
+def _design(args):
+    """The ``--design`` (None without one: the searches' paper problems, unchanged)."""
+    if getattr(args, "design", None) is None:
+        return None
+    design, _ = design_from_options(args)
+    return design
+
+
+def _horizon(problem, members) -> dict:
+    """What a search simulated per scenario: samples, seconds, and whether that is the whole task."""
+    m = next(iter(members))
+    n = problem.n_steps(m)
+    full = problem.loop(m).n_steps
+    return {"n_steps": int(n), "seconds": n / m.rate, "whole_task": n == full}
+
+
 def _run_sampled(args) -> int:
     from casmm.control.gains import SensorModel, read_sensor
     from casmm.errors import ConfigError
@@ -132,9 +150,26 @@ def _run_sampled(args) -> int:
     if args.rmse_penalty is not None and args.rmse_target is None:
         raise CliError("--rmse-penalty: needs --rmse-target M (the specification the penalty enforces)")
     out_path = _out_file(args.out)
-    train = _scenario_set(args.scenarios or "ship-train", args.rate, args.delay, "--scenarios", args.surface)
-    validate = (_scenario_set(args.validate_scenarios, args.rate, args.delay, "--validate-scenarios", args.surface)
-                if args.validate_scenarios else None)
+    design = _design(args)
+    if design is not None:
+        reject_inapplicable(args, {"rate": "--rate", "delay": "--delay", "surface": "--surface"},
+                            "with --design (its [sensor] and [surface] set them; edit the design)")
+        try:
+            train = _scenario_set(args.scenarios, None, None, "--scenarios") if args.scenarios else \
+                design.scenario_set("train")
+            validate = None
+            if args.validate_scenarios == "design":
+                validate = design.scenario_set("validate")
+            elif args.validate_scenarios:
+                validate = _scenario_set(args.validate_scenarios, None, None, "--validate-scenarios")
+        except ConfigError as exc:
+            raise CliError(f"--design: {str(exc).splitlines()[0]}") from None
+    else:
+        if args.validate_scenarios == "design":
+            raise CliError("--validate-scenarios design: needs --design")
+        train = _scenario_set(args.scenarios or "ship-train", args.rate, args.delay, "--scenarios", args.surface)
+        validate = (_scenario_set(args.validate_scenarios, args.rate, args.delay, "--validate-scenarios", args.surface)
+                    if args.validate_scenarios else None)
     if validate is not None and set(train) & set(validate):
         print("casmm tune: warning: the validation set shares scenarios with the training set", file=sys.stderr)
     x0, tf0 = HAND_GAINS, HAND_FILTER_TAU
@@ -143,14 +178,19 @@ def _run_sampled(args) -> int:
         if args.start != "paper":
             sensor = read_sensor(args.start)
             tf0 = sensor.filter_tau if sensor is not None and sensor.filter_tau else tf0
+    if design is not None and design.sensor.filter_tau is not None and args.start in (None, "paper"):
+        tf0 = design.sensor.filter_tau
     if args.filter_tau is not None:
         tf0 = args.filter_tau
+    limits = ActuatorLimits.from_params() if design is None else design.limits
     try:
-        setup = SampledSetup(limits=None if args.no_limits else ActuatorLimits.from_params(), n_steps=args.horizon,
+        setup = SampledSetup(limits=None if args.no_limits else limits, n_steps=args.horizon,
                              weights=tuple((weights or {}).items()) or SampledSetup().weights,
                              rmse_target=args.rmse_target,
                              rmse_penalty=args.rmse_penalty if args.rmse_penalty is not None else SampledSetup.rmse_penalty)
         kw = {"aggregate": args.aggregate or "lse"}
+        if design is not None:
+            kw.update(params=design.robot, base=design.scenario(1), condition_scales=design.condition_scales)
         problem = SampledProblem(train, setup, reference=(x0, tf0), **kw)
         progress = progress_printer("tune", args.quiet)
         runs = tune_sampled(problem, x0, tf0, time_limit=args.time_limit, max_iter=args.max_iter or 20,
@@ -162,7 +202,8 @@ def _run_sampled(args) -> int:
         raise CliError(str(exc).splitlines()[0]) from None
     best = runs["gradient"]
     tf_best = best.provenance["filter_tau"]
-    report = {"objective": "tracking", "loop": "sampled", **{k: v.to_dict() for k, v in runs.items()}}
+    report = {"objective": "tracking", "loop": "sampled", **{k: v.to_dict() for k, v in runs.items()},
+              "design": None if design is None else design.record(), "horizon": _horizon(problem, train)}
     start_J = problem.robust_value(x0, tf0)["J"]
     report["train"] = {"set": train.name, "J_start": start_J, "J_tuned": best.objective}
     if validate is not None:
@@ -178,7 +219,9 @@ def _run_sampled(args) -> int:
             "scenario_delays": sorted({m.delay for m in train}), "scenario_rates": rates,
             "limits": setup.limits.to_dict() if setup.limits else None, "seed": args.seed,
             "objective_value": best.objective, "start": args.start or "hand (embedded study)", "tool": "casmm tune",
-            "sensor": sensor.to_dict()}
+            "sensor": sensor.to_dict(), "horizon": _horizon(problem, train)}
+    if design is not None:
+        prov["design"] = design.record()
     if validate is not None:
         prov["validation_gap"] = report["validation"]["gap"]
     feasible = best.status in FEASIBLE and not _proof_gate(args, best, report, progress)
@@ -193,8 +236,12 @@ def _run_sampled(args) -> int:
         print_json(report, "casmm-tune-1", indent=1)
     else:
         head = f"wrote {out_path}" if written else "no gains file written"
+        if design is not None:
+            print(design.summary())
+        hz = prov["horizon"]
         print(f"{head}: {best.gains.to_dict()}, tau_f = {tf_best * 1e3:.3g} ms (status: {best.status}, "
-              f"train objective {best.objective:.4g}, start {start_J:.4g})")
+              f"train objective {best.objective:.4g}, start {start_J:.4g}; {len(train)} scenarios of "
+              f"{hz['n_steps']} samples = {hz['seconds']:g} s each{'' if hz['whole_task'] else ', not the whole task'})")
         if validate is not None:
             v = report["validation"]
             print(f"validation ({validate.name}): tuned {v['J_tuned']:.4g}, start {v['J_start']:.4g}; "
@@ -253,11 +300,25 @@ def _run(args) -> int:
     null_space, ns_gains = null_space_from_options(args, args.start, Scenario.paper(1))
     progress = progress_printer("tune", args.quiet)
     scenarios = None
-    if args.surface not in (None, "plane"):   # (the paper's plane: the problem as before)
+    design = _design(args)
+    options = SimOptions(plant=args.plant, substeps=args.substeps)
+    if design is not None:
+        from casmm.errors import ConfigError
+
+        if args.surface is not None:
+            raise CliError("--surface: does not apply with --design (its [surface] sets it; edit the design)")
+        try:
+            options = design.continuous_options(plant=args.plant, substeps=args.substeps)
+        except ConfigError as exc:
+            raise CliError(f"--design: {str(exc).splitlines()[0]}") from None
+        scenarios = [design.scenario(c.name) for c in design.conditions]
+        if args.null_space is None and design.null_space != "off" and null_space == "off":
+            null_space, ns_gains = design.null_space, design.null_space_gains
+    elif args.surface not in (None, "plane"):   # (the paper's plane: the problem as before)
         from casmm.scenario.sets import scenario_on
 
         scenarios = [scenario_on(Scenario.paper(c), args.surface) for c in (1, 2)]
-    problem = RobotProblem(scenarios=scenarios, options=SimOptions(plant=args.plant, substeps=args.substeps),
+    problem = RobotProblem(scenarios=scenarios, options=options, params=None if design is None else design.robot,
                            switch_integrator=False, null_space=null_space, null_space_gains=ns_gains)
     if args.objective == "bound":
         res = tune_bound(problem, args.certificate or "analytic", max_peak_torque=args.max_peak_torque,
@@ -277,6 +338,9 @@ def _run(args) -> int:
             "start": args.start, "tool": "casmm tune"}
     if args.plant != "task" or args.substeps != 1:   # (the defaults write the file they always wrote)
         prov.update(plant=args.plant, substeps=args.substeps)
+    if design is not None:
+        prov["design"] = design.record()
+        report["design"] = design.record()
     if null_space != "off":
         from casmm.control.gains import NULL_SPACE_KEY, null_space_to_dict
 
@@ -344,6 +408,7 @@ def add_parser(sub) -> None:
                    help="RK4 sub-steps per 1 ms step of every simulation (default 1; the joint plant's condition 2 "
                         "needs 2 with the paper's gains)")
     add_null_space_option(p, file_option="--start")
+    add_design_option(p)
     p.add_argument("--loop", default="continuous", choices=["continuous", "sampled"],
                    help="continuous: the paper's loop (algebraic force loop, nominal conditions); sampled: the loop "
                         "that ships (ZOH at the control rate, delayed + filtered force sensor, torque limits), "
@@ -352,10 +417,10 @@ def add_parser(sub) -> None:
                    help=f"sampled: training scenario set, a JSON/TOML file or {' / '.join(SET_PRESET_NAMES)} "
                         "(default ship-train)")
     p.add_argument("--validate-scenarios", default=None, metavar="FILE|PRESET",
-                   help="sampled: scenarios not used in the search; the report gives the train/validation gap")
+                   help="sampled: scenarios not used in the search; the report gives the train/validation gap ('design' with --design: its validation draws)")
     p.add_argument("--rate", type=real(100, 100_000, unit="Hz"), default=None, metavar="HZ",
                    help="sampled: control rate of every scenario (default each scenario's, 1000 in the presets)")
-    p.add_argument("--delay", type=whole(1, 2), default=None, metavar="D",
+    p.add_argument("--delay", type=whole(1, 5), default=None, metavar="D",
                    help="sampled: force-sensor delay (samples) of every scenario (default each scenario's)")
     p.add_argument("--surface", default=None, choices=["plane", "tilted", "cylinder"],
                    help="the wall of every scenario: the paper's plane, or the model's tilted plane / cylinder with "

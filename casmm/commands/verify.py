@@ -8,7 +8,10 @@ import sys
 from casmm.commands._common import (
     EXIT_NEGATIVE,
     EXIT_OK,
+    add_design_option,
     add_gains_option,
+    design_from_options,
+    design_provenance,
     gains_from_option,
     print_json,
     progress_printer,
@@ -81,7 +84,7 @@ def parse_window(text: str | None, T3: float):
     return (lo, hi)
 
 
-def write_proved_certificate(args, gains, scenario, progress) -> dict:
+def write_proved_certificate(args, gains, scenario, progress, design=None) -> dict:
     """Prove the ``--certificate-name`` certificate rigorously (ball arithmetic + exact checks) on the
     region of the gains' run and write its file (``--certificate-out``); the summary for the report."""
     from casmm.loop import SimOptions
@@ -94,7 +97,8 @@ def write_proved_certificate(args, gains, scenario, progress) -> dict:
     from casmm.theory.runs import run_for_region
 
     window = parse_window(args.proof_window, scenario.trajectory.T3)
-    run, _ = run_for_region(gains, scenario, SimOptions(substeps=args.substeps))
+    params = None if design is None else design.robot
+    run, _ = run_for_region(gains, scenario, SimOptions(substeps=args.substeps), params=params)
     if args.proof_tube is None:
         region, tube2 = ConfigurationRegion.from_result(run, scenario=scenario), None
     else:
@@ -124,17 +128,36 @@ def _run(args) -> int:
     check_samples(args.samples)
     certs = parse_certificates(args.certificates)
     gains, prov = gains_from_option(args.gains, "robust")  # a file for another controller: one-line error
-    from casmm.loop import SimOptions
-    from casmm.scenario import Scenario
+    from casmm.errors import ConfigError
     from casmm.theory import verify
 
-    scenario = Scenario.preset(args.scenario)
     progress = progress_printer("verify", args.quiet)
+    design, notes = design_from_options(args, prov, warn=lambda m: print(f"casmm verify: {m}", file=sys.stderr))
+    try:
+        scenario = design.scenario(args.scenario)
+    except ConfigError as exc:
+        raise CliError(f"--scenario {args.scenario}: {str(exc).splitlines()[0].removeprefix('condition: ')}") from None
+    from casmm.loop import SimOptions
+
+    s = design.sensor
+    algebraic = s.delay == 0 and s.filter_tau is None
+    if not algebraic and not args.ideal_sensor:
+        raise CliError(f"--design: Theorem 1 is about the continuous loop with the paper's algebraic force loop; the "
+                       f"design's sensor (delay {s.delay}, filter_tau {s.filter_tau}) is not part of it; pass "
+                       "--ideal-sensor to check the design's robot and task with the algebraic force loop")
+    if not algebraic:
+        notes.append(f"--ideal-sensor: the algebraic force loop in place of the design's sensor (delay {s.delay}, "
+                     f"filter_tau {s.filter_tau})")
+    options = SimOptions(substeps=args.substeps)
+    if design.limits is not None:
+        notes.append("limits not applied: Theorem 1 assumes ideal actuators")
     out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
-                 seed=args.seed, options=SimOptions(substeps=args.substeps), progress=progress)
+                 seed=args.seed, options=options, params=design.robot, progress=progress)
     out["gains_provenance"] = prov
+    out["run"] = design_provenance(design, notes, scenario=scenario.to_dict(), loop="continuous",
+                                   n_steps=scenario.n_steps, horizon_s=scenario.n_steps * scenario.dt)
     if args.certificate_out:
-        out["proved_certificate"] = write_proved_certificate(args, gains, scenario, progress)
+        out["proved_certificate"] = write_proved_certificate(args, gains, scenario, progress, design)
     # "valid" is what a researcher may cite: conditions hold on proved constants (a certificate's
     # "valid" is already that; the --certificate-out proof counts too). Valid on the sampled / IPOPT
     # estimates only is listed apart.
@@ -151,6 +174,9 @@ def _run(args) -> int:
             out.pop("curves", None)
         print_json(out, "casmm-verify-1", indent=1)
     else:
+        print(design.summary())
+        for n in notes:
+            print(f"note: {n}")
         print(_summary(out))
         pcert = out.get("proved_certificate")
         if pcert:
@@ -169,7 +195,13 @@ def add_parser(sub) -> None:
                                       "simulation for a gain set")
     add_gains_option(p, "'paper' (Table 5) or a gains JSON file (Gains.to_file) of the robust controller",
                      default="paper")
-    p.add_argument("--scenario", default="paper-1", choices=["paper-1", "paper-2", "nominal"])
+    p.add_argument("--scenario", default="paper-1", metavar="NAME",
+                   help="the design's condition by name or number, or nominal (default paper-1; the paper preset "
+                        "has paper-1, paper-2)")
+    add_design_option(p)
+    p.add_argument("--ideal-sensor", action="store_true",
+                   help="with a design whose force sensor is delayed or filtered: check Theorem 1 for its robot and "
+                        "task with the algebraic force loop the theorem assumes")
     p.add_argument("--certificates", default="analytic,sdp,linear-exact",
                    help="comma-separated subset of analytic, sdp, linear-exact")
     p.add_argument("--samples", type=whole(100, None, "an integer"), default=3000,

@@ -298,7 +298,7 @@ class Design:
         if not s.ideal:
             raise ConfigError(f"sensor: the continuous loop models delay 0 (algebraic), delay 1 without filter, or "
                               f"delay 0 with filter_tau, without noise; the design has delay {s.delay}, filter_tau "
-                              f"{s.filter_tau}, noise_std {s.noise_std:g} N: use the sampled loop (--loop sampled)")
+                              f"{s.filter_tau}, noise_std {s.noise_std:g} N: use the sampled loop")
         fm = "filtered" if s.filter_tau is not None else ("delayed" if s.delay == 1 else "algebraic")
         kw = {"filter_tau": s.filter_tau} if s.filter_tau is not None else {}
         return SimOptions(plant=plant, contact=contact, force_measurement=fm, substeps=substeps, **kw)
@@ -324,6 +324,41 @@ class Design:
         """Keyword arguments of :meth:`SampledLoop.run` for the sensor's noise (empty without noise)."""
         s = self.sensor
         return {"noise_std": s.noise_std, "seed": s.noise_seed} if s.noise_std > 0 else {}
+
+    #: Parameter-draw seeds of :meth:`scenario_set` (disjoint: no scenario in both sets).
+    SET_SEEDS = {"train": (1, 2), "validate": (101, 102, 103)}
+
+    def scenario_set(self, kind: str = "train"):
+        """The scenario set ``casmm tune --loop sampled --design`` trains (``"train"``) or validates
+        (``"validate"``) on: every condition of the design (by number) on the nominal robot (train only)
+        and on seeded draws of its masses (+-30 %) and frictions (+-50 %), at the sensor's rate, delay and
+        noise, on the rigid wall. The task, surface and initial state are the design's
+        (:class:`~casmm.theory.synthesis.sampled.SampledProblem` ``base``).
+
+        Raises
+        ------
+        ConfigError
+            A sensor without delay (the sampled search needs a sampled sensor), or an unknown ``kind``.
+        """
+        from casmm.scenario.sets import SampledScenario, ScenarioSet
+
+        if kind not in self.SET_SEEDS:
+            raise ConfigError(f"scenario set: expected 'train' or 'validate', got {kind!r}")
+        s = self.sensor
+        if s.delay < 1:
+            raise ConfigError("sensor.delay: the sampled search needs a sampled force sensor (delay >= 1); the "
+                              "design's delay 0 is the paper's algebraic loop")
+        common = {"delay": s.delay, "rate": s.rate, "noise_std": s.noise_std}
+        members = [SampledScenario(condition=i, **common) for i in range(1, len(self.conditions) + 1)] \
+            if kind == "train" else []
+        members += [SampledScenario(condition=i, draw=seed, **common)
+                    for i in range(1, len(self.conditions) + 1) for seed in self.SET_SEEDS[kind]]
+        return ScenarioSet(f"{self.name}-{kind}", tuple(members))
+
+    @property
+    def condition_scales(self) -> tuple:
+        """``(ext_scale, unc_scale)`` of the conditions, by number (a scenario set's ``condition``)."""
+        return tuple((c.ext_scale, c.unc_scale) for c in self.conditions)
 
     def engine_options(self, mode: str = "torque", **kw) -> EngineOptions:
         """The MuJoCo engine loop's options for this design: its sensor (delay 0 or 1), filter, motor

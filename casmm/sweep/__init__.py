@@ -2,6 +2,8 @@
 a report, and the replay of any sample (docs/sweep.md).
 
 * :mod:`~casmm.sweep.spec` — :class:`SweepSpec` (TOML/JSON, presets), deterministic :meth:`SweepSpec.sample`;
+  :mod:`~casmm.sweep.dist` — its distributions; :mod:`~casmm.sweep.design` — a spec's design (the
+  user's robot, scenario, sensor and limits; docs/sweep.md "A sweep of your robot");
 * :mod:`~casmm.sweep.run` — the evaluation of a chunk of samples (one BatchSimulator call per structure);
 * :mod:`~casmm.sweep.store` — append-only Parquet parts keyed by code, spec and sample index;
 * :mod:`~casmm.sweep.executors` — :func:`run_sweep` on a local, process-pool, Dask or any executor;

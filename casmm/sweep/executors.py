@@ -147,7 +147,7 @@ def run_sweep(spec: SweepSpec, out, *, executor="local", address: str | None = N
     if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 4096:
         raise ConfigError(f"workers: expected an integer in [1, 4096], got {workers!r}")
     # the driver's code digest goes with every chunk: a worker running other casmm code refuses it
-    payload = {**payload_of(spec), "code": code_digest()}
+    payload = {**payload_of(spec), "code": code_digest(design=spec.design is not None)}
     t0 = time.perf_counter()
     with SweepStore(out, spec, payload, fresh=fresh) as store:
         done = store.done()

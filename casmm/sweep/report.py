@@ -92,9 +92,7 @@ def tip_error(cols: dict) -> np.ndarray:
 
 
 def _scale(cols: dict, spec: SweepSpec) -> np.ndarray:
-    from casmm.scenario.conditions import PAPER_CONDITION_SCALES
-
-    return cols.get("in.scale", np.full(len(cols["index"]), PAPER_CONDITION_SCALES[spec.condition]))
+    return cols.get("in.scale", np.full(len(cols["index"]), spec.condition_scales[0]))
 
 
 def _severity(cols: dict, spec: SweepSpec) -> np.ndarray:
@@ -160,6 +158,43 @@ def _bin_table(title: str, what: str, x, fail, unit: str) -> list:
     return lines + [""]
 
 
+def _condition_text(spec: SweepSpec) -> str:
+    ext, unc = spec.condition_scales
+    if spec.design is None:
+        return f"{spec.condition} (disturbance scale default {_fmt(ext)})"
+    c = spec.design.condition(spec.condition)
+    name = "none: undisturbed" if c is None else f"`{c.name}` of the design"
+    return f"{spec.condition} ({name}; disturbance scales default ext {_fmt(ext)}, unc {_fmt(unc)})"
+
+
+def _design_text(spec: SweepSpec, doc: dict) -> str:
+    """The report's paragraph on the sweep's design (name, digest, source; what of it acts in the loop)."""
+    from casmm.design.design import surface_to_dict
+
+    d, sn = spec.design, spec.design.sensor
+    rec = doc.get("design") or d.record()
+    if d.limits is None:
+        limits = "ideal actuators (the design has no limits)"
+    elif spec.limits_applied:
+        limits = "its actuator limits applied (" + "/".join(f"{v:g}" for v in d.limits.tau_lim) + " N m)"
+    else:
+        limits = "its actuator limits **not applied** (the continuous loop has ideal actuators)"
+    if spec.sampled:
+        sensor = (f"its sensor ({sn.rate:g} Hz, delay {sn.delay}, filter_tau {sn.filter_tau}, noise {sn.noise_std:g} N"
+                  f") where the spec does not draw delay or rate")
+    else:
+        fm = d.continuous_options(spec.plant, "scheduled", spec.substeps).force_measurement
+        sensor = f"its sensor as the continuous loop's force measurement ({fm})"
+    tr = d.trajectory
+    traj = f"{type(tr).__name__} to T3 = {_fmt(tr.T3)} s" + ("" if spec.horizon is None else
+                                                           "; the spec's horizon moves its Table 3")
+    ns = "" if d.null_space == "off" else f"; null-space term `{d.null_space}`"
+    surf = ", ".join(f"{k} = {v}" for k, v in surface_to_dict(d.surface).items())
+    return (f"Design `{rec['name']}` (digest `{rec['digest']}`, {rec.get('source', d.source)}). Its robot is the "
+            f"nominal model the parameter errors scale (the controller keeps it); its surface ({surf}), trajectory "
+            f"({traj}), initial state and conditions are the scenario; {sensor}; {limits}{ns}.")
+
+
 def markdown(cols: dict, spec: SweepSpec, doc: dict, info: dict, folder, figure: str = "sweep.png",
              summary: dict | None = None) -> str:
     """The report's markdown text (see the module docstring)."""
@@ -169,15 +204,17 @@ def markdown(cols: dict, spec: SweepSpec, doc: dict, info: dict, folder, figure:
     ok = ~div
     loop = ("sampled-data loop (casmm.loop.SampledLoop)" if spec.sampled
             else "continuous closed loop (casmm.loop.ClosedLoop through casmm.loop.batch.BatchSimulator)")
-    hz = spec.horizon or (3.0, 9.0, 12.0)
+    tr = spec.trajectory()
+    hz = (tr.T1, tr.T2, tr.T3)
     out = [f"# Monte-Carlo sweep `{spec.name}`", "",
            f"Simulated, not proved: {n} of {spec.n} samples of the {loop}; {spec.controller} controller, {spec.plant} "
-           f"plant, condition {spec.condition} (disturbance scale default "
-           f"{_fmt(_scale({'index': [0]}, spec)[0])}), horizon T1, T2, T3 = {_fmt(hz[0])}, {_fmt(hz[1])}, "
+           f"plant, condition {_condition_text(spec)}, horizon T1, T2, T3 = {_fmt(hz[0])}, {_fmt(hz[1])}, "
            f"{_fmt(hz[2])} s, dt = {_fmt(spec.dt)} s, seed {spec.seed}. Each sample is regenerated from "
            f"(seed, index) alone (`casmm simulate --replay DIR INDEX`). Spec digest `{doc['spec_digest'][:12]}` (the code digest "
-           f"is in DIR/spec.json: it changes with any edit of the sources, the numbers here need not).", "",
-           "| variable | distribution |", "|---|---|"]
+           f"is in DIR/spec.json: it changes with any edit of the sources, the numbers here need not).", ""]
+    if spec.design is not None:
+        out += [_design_text(spec, doc), ""]
+    out += ["| variable | distribution |", "|---|---|"]
     groups: dict = {}
     for name, d in spec.variables:
         groups.setdefault(repr(d.to_dict()), []).append(name)

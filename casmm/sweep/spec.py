@@ -29,6 +29,10 @@ Variables (names are the store's ``in.*`` columns, docs/sweep.md):
     (Hz), compliant-wall stiffness (N/m) and damping (N s/m). Any of them makes every sample of
     the sweep a sampled-data run; ``wall_k`` selects the compliant wall.
 
+A spec may name a *design* (``design = "robot.toml"`` or ``"paper"``; :mod:`casmm.sweep.design`): the
+robot the ``p.*`` errors scale, the scenario, the sensor and limits. Without one, the paper preset as
+before (same digest).
+
 Fields that do not change any sample (``n``, ``chunk``, ``failure``) are left out of
 :meth:`SweepSpec.digest`, so a sweep can be extended to more samples, rechunked or re-judged
 without recomputing what is stored.
@@ -37,7 +41,6 @@ without recomputing what is stored.
 from __future__ import annotations
 
 import json
-import math
 import tomllib
 import zlib
 from dataclasses import asdict, dataclass, replace
@@ -48,12 +51,10 @@ import numpy as np
 from casmm._validate import as_number
 from casmm.errors import ConfigError
 from casmm.params import PARAM_NAMES, RobotParams
+from casmm.sweep.dist import DIST_KINDS, Dist, parse_dist
 
 __all__ = ["Dist", "SweepSpec", "Sample", "load_spec", "preset", "spec_from_dict", "parse_dist", "PRESETS",
            "PARAM_GROUPS", "FAILURE_DEFAULTS", "DIST_KINDS"]
-
-#: Distribution kinds of :class:`Dist`.
-DIST_KINDS = ("fixed", "uniform", "loguniform", "normal", "choice")
 
 #: Parameter groups of the ``[params]`` table (RobotParams field names).
 PARAM_GROUPS = {
@@ -68,137 +69,13 @@ PARAM_GROUPS = {
 FAILURE_DEFAULTS = {"rmse_x": 0.05, "rmse_y": 0.05, "rmse_z": 0.05, "rmse_f": 0.05}
 
 _TOP_KEYS = {"name", "seed", "n", "controller", "condition", "plant", "substeps", "chunk", "horizon", "dt",
-             "params", "disturbance", "initial", "gains", "sampled", "failure", "backend", "filter_tau"}
+             "params", "disturbance", "initial", "gains", "sampled", "failure", "backend", "filter_tau", "design"}
 _SAMPLED_KEYS = {"delay": "delay", "rate": "rate", "wall_stiffness": "wall_k", "wall_damping": "wall_c",
                  "filter_tau": None}
 _MAX_N = 10_000_000
 
 
 # --------------------------------------------------------------------------------------------- dist
-
-@dataclass(frozen=True)
-class Dist:
-    """One distribution: ``fixed`` (value), ``uniform``/``loguniform`` (low, high), ``normal`` (mean, std,
-    clipped to ``mean +- 3 std``), ``choice`` (values, equally likely)."""
-
-    kind: str
-    low: float = 0.0
-    high: float = 0.0
-    mean: float = 0.0
-    std: float = 0.0
-    values: tuple = ()
-
-    def __post_init__(self):
-        if self.kind not in DIST_KINDS:
-            raise ConfigError(f"Dist.kind: expected one of {list(DIST_KINDS)}, got {self.kind!r}")
-        if self.kind == "choice" and not self.values:
-            raise ConfigError("Dist.values: a choice needs at least one value")
-
-    def draw(self, rng: np.random.Generator) -> float:
-        """One value from ``rng`` (a fixed value draws nothing)."""
-        if self.kind == "fixed":
-            return float(self.low)
-        if self.kind == "uniform":
-            return float(rng.uniform(self.low, self.high))
-        if self.kind == "loguniform":
-            return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
-        if self.kind == "normal":
-            return float(np.clip(rng.normal(self.mean, self.std), self.mean - 3 * self.std, self.mean + 3 * self.std))
-        return float(self.values[int(rng.integers(len(self.values)))])
-
-    @property
-    def bounds(self) -> tuple[float, float]:
-        """Smallest and largest value it can draw."""
-        if self.kind == "fixed":
-            return self.low, self.low
-        if self.kind in ("uniform", "loguniform"):
-            return self.low, self.high
-        if self.kind == "normal":
-            return self.mean - 3 * self.std, self.mean + 3 * self.std
-        return min(self.values), max(self.values)
-
-    def to_dict(self) -> dict:
-        """The spec-table form (what :func:`parse_dist` reads back to an equal Dist)."""
-        if self.kind == "fixed":
-            return {"dist": "fixed", "value": self.low}
-        if self.kind in ("uniform", "loguniform"):
-            return {"dist": self.kind, "low": self.low, "high": self.high}
-        if self.kind == "normal":
-            return {"dist": "normal", "mean": self.mean, "std": self.std}
-        return {"dist": "choice", "values": list(self.values)}
-
-
-def parse_dist(name: str, raw, *, center: float = 0.0, relative_to: float | None = None) -> Dist:
-    """A :class:`Dist` from a spec entry.
-
-    Accepted forms: a number (fixed); a list (choice); a table ``{dist = "uniform", low, high}``,
-    ``{dist = "uniform", rel = r}`` (``relative_to * (1 +- r)``, or ``+- r`` around ``center`` when
-    ``relative_to`` is None), ``{dist = "uniform", abs = a}`` (``center +- a``),
-    ``{dist = "loguniform", low, high}``, ``{dist = "normal", mean, std}`` / ``{dist = "normal", rel = s}`` /
-    ``{dist = "normal", std = s}`` (mean = center), ``{dist = "choice", values = [...]}``, ``{dist = "fixed", value}``.
-
-    Raises
-    ------
-    ConfigError
-        Naming ``name`` and the expected form.
-    """
-    form = (f"{name}: expected a number, a list of values, or a table such as {{dist = \"uniform\", rel = 0.3}}, "
-            f"{{dist = \"uniform\", low = 1, high = 2}}, {{dist = \"normal\", std = 0.1}}")
-    if isinstance(raw, bool) or raw is None or isinstance(raw, str):
-        raise ConfigError(f"{form}; got {raw!r}")
-    if isinstance(raw, (int, float)):
-        return Dist("fixed", low=as_number(name, raw))
-    if isinstance(raw, (list, tuple)):
-        raw = {"dist": "choice", "values": list(raw)}
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{form}; got {raw!r}")
-    kind = raw.get("dist")
-    if kind not in DIST_KINDS:
-        raise ConfigError(f"{name}.dist: expected one of {list(DIST_KINDS)}, got {kind!r}")
-    allowed = {"fixed": {"value"}, "uniform": {"low", "high", "rel", "abs"}, "loguniform": {"low", "high"},
-               "normal": {"mean", "std", "rel"}, "choice": {"values"}}[kind]
-    extra = set(raw) - allowed - {"dist"}
-    if extra:
-        raise ConfigError(f"{name}: unknown key(s) {sorted(extra)} for dist = {kind!r}; expected {sorted(allowed)}")
-
-    def num(key, **kw):
-        if key not in raw:
-            raise ConfigError(f"{name}.{key}: missing (dist = {kind!r} needs it)")
-        return as_number(f"{name}.{key}", raw[key], **kw)
-
-    if kind == "fixed":
-        return Dist("fixed", low=num("value"))
-    if kind == "choice":
-        vals = raw.get("values")
-        if not isinstance(vals, (list, tuple)) or not vals:
-            raise ConfigError(f"{name}.values: expected a non-empty list of numbers, got {vals!r}")
-        return Dist("choice", values=tuple(as_number(f"{name}.values[{i}]", v) for i, v in enumerate(vals)))
-    if kind == "normal":
-        if "rel" in raw:
-            s = num("rel", nonnegative=True)
-            base = center if relative_to is None else relative_to
-            return Dist("normal", mean=base, std=s * (abs(relative_to) if relative_to is not None else 1.0))
-        mean = num("mean") if "mean" in raw else center
-        return Dist("normal", mean=mean, std=num("std", nonnegative=True))
-    if kind == "uniform" and ("rel" in raw or "abs" in raw):
-        if len({"rel", "abs", "low", "high"} & set(raw)) != 1:
-            raise ConfigError(f"{name}: give one of rel, abs, or low and high")
-        if "rel" in raw:
-            r = num("rel", nonnegative=True)
-            if relative_to is None:
-                return Dist("uniform", low=center - r, high=center + r)
-            return Dist("uniform", low=relative_to * (1 - r), high=relative_to * (1 + r))
-        a = num("abs", nonnegative=True)
-        return Dist("uniform", low=center - a, high=center + a)
-    low, high = num("low"), num("high")
-    if not low <= high:
-        raise ConfigError(f"{name}: expected low <= high, got low = {low}, high = {high}")
-    if kind == "loguniform" and not low > 0:
-        raise ConfigError(f"{name}.low: a loguniform distribution needs low > 0, got {low}")
-    return Dist(kind, low=low, high=high)
-
-
-# --------------------------------------------------------------------------------------------- spec
 
 @dataclass(frozen=True)
 class Sample:
@@ -225,8 +102,9 @@ class SweepSpec:
     n : int
         Number of samples (indices ``0 .. n-1``).
     controller : {"robust", "model-based"}
-    condition : {1, 2}
-        The paper's test condition: the default disturbance scale (0.5 or 8).
+    condition : {1, 2}, or with a design an int 0..len(design.conditions) or a condition name
+        The paper's test condition: the default disturbance scale (0.5 or 8); with a design, one of
+        the design's conditions (:meth:`casmm.design.Design.condition`; 0 is undisturbed).
     plant : {"task", "joint"}
     substeps : int
         RK4 sub-steps per step.
@@ -246,6 +124,8 @@ class SweepSpec:
         Sampled loop: first-order force-sensor filter time constant (s), needs delay >= 1.
     backend : {"compiled", "vm"}
         Backend of the batch Function.
+    design : casmm.design.Design or None
+        The robot, scenario, sensor and limits of the sweep (None: the paper preset as before designs).
     """
 
     name: str
@@ -263,6 +143,7 @@ class SweepSpec:
     failure: tuple = tuple(FAILURE_DEFAULTS.items())
     filter_tau: float | None = None
     backend: str = "compiled"
+    design: object = None
 
     # ---------------------------------------------------------------- derived
     @property
@@ -274,6 +155,29 @@ class SweepSpec:
     def sampled(self) -> bool:
         """True if the samples need the sampled-data loop (a delay, a control rate or a compliant wall)."""
         return any(k in self.var for k in ("delay", "rate", "wall_k"))
+
+    @property
+    def nominal(self) -> RobotParams:
+        """The nominal parameters the ``p.*`` errors scale: the design's robot, else Table 4."""
+        return nominal_params(self.design)
+
+    @property
+    def condition_scales(self) -> tuple[float, float]:
+        """``(ext_scale, unc_scale)`` of the spec's condition (the default of the ``scale`` variable)."""
+        from casmm.sweep.design import condition_scales
+
+        return condition_scales(self.design, self.condition)
+
+    @property
+    def limits_applied(self) -> bool:
+        """True if the design's actuator limits act in the loop (the sampled loop only)."""
+        return self.design is not None and self.design.limits is not None and self.sampled
+
+    def trajectory(self):
+        """The desired trajectory of every sample (:func:`casmm.sweep.design.trajectory`)."""
+        from casmm.sweep.design import trajectory
+
+        return trajectory(self.design, self.horizon)
 
     def sample(self, i: int) -> Sample:
         """Sample ``i``: each variable drawn from ``default_rng([seed, i, crc32(name)])``.
@@ -292,14 +196,21 @@ class SweepSpec:
 
     def to_dict(self) -> dict:
         """The spec as plain data (JSON): what :func:`spec_from_dict` reads back to an equal spec."""
-        d = asdict(self)
+        d = asdict(replace(self, design=None))
+        d.pop("design")   # a spec without a design: the plain data as before designs (same digest)
         d["variables"] = {name: dist.to_dict() for name, dist in self.variables}
         d["failure"] = dict(self.failure)
         d["horizon"] = list(self.horizon) if self.horizon else None
+        if self.design is not None:
+            d["design"] = self.design.to_dict()   # the data itself: a worker needs no design file
         return d
 
     def digest(self) -> str:
-        """sha256 of what the samples' results depend on (not ``n``, ``chunk``, ``failure``, ``name``)."""
+        """sha256 of what the samples' results depend on (not ``n``, ``chunk``, ``failure``, ``name``).
+
+        The design enters as its digest (:attr:`casmm.design.Design.digest`), and only when the spec
+        has one: a spec without a design keeps the digest it had before designs (its stores resume).
+        """
         from casmm.store import digest
 
         d = self.to_dict()
@@ -307,6 +218,8 @@ class SweepSpec:
             d.pop(k)
         if d["gains"] not in ("default", "paper"):  # the file's content, not its name
             d["gains"] = {"file": Path(d["gains"]).read_text()}
+        if self.design is not None:
+            d["design"] = self.design.digest
         return digest("casmm-sweep-spec-1", d)
 
     def with_n(self, n: int) -> SweepSpec:
@@ -326,8 +239,10 @@ def _choice(name, v, options):
     return v
 
 
-def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
+def spec_from_dict(raw: dict, source: str = "spec", base=None) -> SweepSpec:
     """Read and check a spec mapping (the TOML/JSON document, or :meth:`SweepSpec.to_dict`).
+
+    ``raw["design"]``: :func:`casmm.sweep.design.spec_design` (a file is read relative to ``base``).
 
     Raises
     ------
@@ -350,12 +265,18 @@ def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
     kw = dict(name=name, seed=_check_int(f"{source}.seed", raw["seed"], 0, 2 ** 63 - 1),
               n=_check_int(f"{source}.n", raw["n"], 1, _MAX_N))
     kw["controller"] = _choice(f"{source}.controller", raw.get("controller", "robust"), CONTROLLER_NAMES)
-    kw["condition"] = _check_int(f"{source}.condition", raw.get("condition", 2), 1, 2)
+    from casmm.sweep import design as sd
+
+    design = sd.spec_design(raw.get("design"), source, base)
+    kw["condition"] = (_check_int(f"{source}.condition", raw.get("condition", 2), 1, 2) if design is None
+                       else sd.spec_condition(raw, design, source))
     kw["plant"] = _choice(f"{source}.plant", raw.get("plant", "task"), PLANTS)
     kw["substeps"] = _check_int(f"{source}.substeps", raw.get("substeps", 1), 1, 100)
     kw["chunk"] = _check_int(f"{source}.chunk", raw.get("chunk", 100), 1, 100_000)
     kw["backend"] = _choice(f"{source}.backend", raw.get("backend", "compiled"), ("compiled", "vm"))
     kw["dt"] = as_number(f"{source}.dt", raw.get("dt", 1e-3), positive=True)
+    if design is not None:
+        kw["design"], kw["dt"] = design, sd.spec_dt(raw, kw["dt"], design, source)
     hz = raw.get("horizon")
     if hz is not None:
         if isinstance(hz, dict):
@@ -368,6 +289,7 @@ def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
         hz = tuple(as_number(f"{source}.horizon.T{j + 1}", v, positive=True) for j, v in enumerate(hz))
         if not hz[0] < hz[1] < hz[2]:
             raise ConfigError(f"{source}.horizon: expected 0 < T1 < T2 < T3, got {list(hz)}")
+        sd.check_horizon(design, source)
     kw["horizon"] = hz
     gains = raw.get("gains", "default")
     variables: dict[str, Dist] = {}
@@ -388,7 +310,7 @@ def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
                 raise ConfigError(f"{source}.variables.{vname}: relative errors must stay > -1")
     variables.update(_param_variables(_table(raw, "params", source), f"{source}.params"))
     variables.update(_disturbance_variables(_table(raw, "disturbance", source), kw["condition"],
-                                            f"{source}.disturbance"))
+                                            f"{source}.disturbance", sd.condition_scales(design, kw["condition"])[0]))
     variables.update(_initial_variables(_table(raw, "initial", source), f"{source}.initial"))
     sampled = _table(raw, "sampled", source)
     filter_tau = raw.get("filter_tau")
@@ -403,6 +325,8 @@ def spec_from_dict(raw: dict, source: str = "spec") -> SweepSpec:
         filter_tau = as_number(f"{source}.sampled.filter_tau", filter_tau, positive=True)
     kw["filter_tau"] = filter_tau
     _check_variables(variables, kw, source)
+    if design is not None:
+        sd.check_design_loop(design, variables, kw, source, _support)
     kw["variables"] = tuple(sorted(variables.items()))
     fail = raw.get("failure", FAILURE_DEFAULTS)
     if not isinstance(fail, dict):
@@ -437,15 +361,13 @@ def _param_variables(table: dict, source: str) -> dict:
     return out
 
 
-def _disturbance_variables(table: dict, condition: int, source: str) -> dict:
-    from casmm.scenario.conditions import PAPER_CONDITION_SCALES
-
+def _disturbance_variables(table: dict, condition: int, source: str, s0: float) -> dict:
     extra = set(table) - {"scale"}
     if extra:
         raise ConfigError(f"{source}: unknown key(s) {sorted(extra)}; expected 'scale'")
     if "scale" not in table:
         return {}
-    d = parse_dist(f"{source}.scale", table["scale"], relative_to=PAPER_CONDITION_SCALES[condition])
+    d = parse_dist(f"{source}.scale", table["scale"], relative_to=s0)
     lo, hi = d.bounds
     if lo < 0 or hi > 10:
         # above 10 the perturbed m_1, m_2 (relative amplitude 0.10) can become negative
@@ -501,7 +423,7 @@ def _check_variables(variables: dict, kw: dict, source: str) -> None:
                 raise ConfigError(f"{source}.sampled.delay: expected whole numbers of samples in [0, {MAX_DELAY}] "
                                   f"(a list or a fixed number), got {v!r}")
     if "rate" in variables:
-        T3 = (kw["horizon"] or (3.0, 9.0, 12.0))[2]
+        T3 = _T3(kw)
         for v in _support(variables["rate"]):
             n = T3 * v
             if not (v > 0 and abs(n - round(n)) <= 1e-9 * max(1.0, n)):
@@ -513,12 +435,18 @@ def _check_variables(variables: dict, kw: dict, source: str) -> None:
                               f"expected values >= 0, got {variables[key].bounds}")
     if "wall_c" in variables and "wall_k" not in variables:
         raise ConfigError(f"{source}.sampled.wall_damping: needs wall_stiffness (the compliant wall)")
-    if kw.get("filter_tau") is not None and "delay" not in variables:
+    design = kw.get("design")
+    if kw.get("filter_tau") is not None and "delay" not in variables and (design is None or design.sensor.delay == 0):
         raise ConfigError(f"{source}.sampled.filter_tau: a sensor filter needs a delay >= 1")
-    T3 = (kw["horizon"] or (3.0, 9.0, 12.0))[2]
+    T3 = _T3(kw)
     n = T3 / kw["dt"]
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise ConfigError(f"{source}.dt: T3 = {T3} s must be a whole number of steps, got dt = {kw['dt']}")
+
+
+def _T3(kw) -> float:
+    """The end of the task: the horizon's T3, else the design's trajectory's, else Table 3's 12 s."""
+    return kw["horizon"][2] if kw["horizon"] else 12.0 if kw.get("design") is None else kw["design"].trajectory.T3
 
 
 def _support(d: Dist):
@@ -532,16 +460,10 @@ def _support(d: Dist):
 
 # --------------------------------------------------------------------------------------------- io
 
-def load_spec(path) -> SweepSpec:
-    """A :class:`SweepSpec` from a ``.toml`` or ``.json`` file, or a preset name (:data:`PRESETS`).
-
-    Raises
-    ------
-    ConfigError
-        The file is missing or unreadable, not TOML/JSON, or a field is wrong (named).
-    """
+def _read_raw(path):
+    """``(raw mapping, source, folder)`` of a spec file (a preset: its mapping, its name, None)."""
     if isinstance(path, str) and path in PRESETS:
-        return preset(path)
+        return json.loads(json.dumps(PRESETS[path])), path, None
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"sweep spec: {str(path)!r} is neither a file nor a preset ({', '.join(PRESETS)})")
@@ -554,7 +476,24 @@ def load_spec(path) -> SweepSpec:
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"sweep spec {p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'TOML'} "
                           f"({exc})") from None
-    return spec_from_dict(raw, p.name)
+    return raw, p.name, p.parent
+
+
+def load_spec(path, design=None) -> SweepSpec:
+    """A :class:`SweepSpec` from a ``.toml`` or ``.json`` file, or a preset name (:data:`PRESETS`);
+    ``design`` (a Design, ``"paper"`` or a file) replaces the spec's ``design`` entry (``--design``).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, not TOML/JSON, or a field is wrong (named).
+    """
+    if isinstance(path, str) and path in PRESETS:
+        return preset(path, design)
+    raw, source, base = _read_raw(path)
+    if design is not None and isinstance(raw, dict):
+        raw = {**raw, "design": design}
+    return spec_from_dict(raw, source, base=base)
 
 
 #: Named specs (``casmm sweep robustness-c2 --out DIR``).
@@ -578,14 +517,17 @@ PRESETS = {
 }
 
 
-def preset(name: str) -> SweepSpec:
-    """The preset spec ``name`` (:data:`PRESETS`)."""
+def preset(name: str, design=None) -> SweepSpec:
+    """The preset spec ``name`` (:data:`PRESETS`), on ``design`` when given (see :func:`load_spec`)."""
     if name not in PRESETS:
         raise ConfigError(f"sweep preset: expected one of {sorted(PRESETS)}, got {name!r}")
-    return spec_from_dict(json.loads(json.dumps(PRESETS[name])), name)
+    raw = json.loads(json.dumps(PRESETS[name]))
+    if design is not None:
+        raw["design"] = design
+    return spec_from_dict(raw, name)
 
 
-def nominal_params() -> RobotParams:
-    """The nominal parameters every sweep perturbs (Table 4)."""
-    return RobotParams.paper()
+def nominal_params(design=None) -> RobotParams:
+    """The nominal parameters a sweep perturbs: ``design.robot``, or Table 4 for a sweep without a design."""
+    return RobotParams.paper() if design is None else design.robot
 

@@ -4,8 +4,10 @@ Layout of a sweep folder ``DIR`` (docs/sweep.md, "Store"):
 
 ``DIR/spec.json``
     The spec (:meth:`SweepSpec.to_dict`), its base gains, the code digest and the store key,
-    written once (atomically) by the first run. A later run with a *different* spec digest is
-    refused (a store holds one sweep); a different ``n`` or ``chunk`` is fine (they change no sample).
+    written once (atomically) by the first run; with a design, also ``"design"`` (its name, digest
+    and source, :meth:`casmm.design.Design.record`). A later run with a *different* spec digest is
+    refused (a store holds one sweep; the design's digest is part of the spec digest, so a resume
+    with another design is refused too); a different ``n`` or ``chunk`` is fine (they change no sample).
 ``DIR/parts/part-<key16>-<first index>-<digest of the indices>.parquet``
     One file per finished chunk: the rows of its samples (:meth:`Evaluator.evaluate`). Written
     through a temporary sibling and ``os.replace`` (:func:`casmm.store.atomic_write_bytes`), so a
@@ -56,12 +58,17 @@ NOT_COMPARED = ("wall_s",)
 #: The sources a sample's numbers depend on (below the casmm package folder): the model, the
 #: scenario, the laws, the loops, the compiled backend, and the sweep's own sampling/evaluation.
 _CODE = ("params.py", "_linalg.py", "compiled.py", "model", "scenario", "control", "loop", "sweep/spec.py",
-         "sweep/run.py")
+         "sweep/dist.py", "sweep/run.py")
+
+#: Added to :data:`_CODE` for a sweep with a design: the code that makes its records (scenario, loop
+#: options) from the design's data. A sweep without a design does not run it, so its key ignores it.
+_DESIGN_CODE = ("design", "sweep/design.py")
 
 
-@functools.lru_cache(maxsize=1)
-def code_digest() -> str:
-    """sha256 of the sources of :data:`_CODE` and the CasADi / NumPy versions (a code change recomputes).
+@functools.lru_cache(maxsize=2)
+def code_digest(design: bool = False) -> str:
+    """sha256 of the sources of :data:`_CODE` (and :data:`_DESIGN_CODE` for a sweep with a design) and the
+    CasADi / NumPy versions (a code change recomputes).
 
     Computed once per process: the code a process runs is the code it imported, so an edit of the
     sources while it runs does not split its rows over two keys.
@@ -71,7 +78,8 @@ def code_digest() -> str:
     import casmm
 
     root = Path(casmm.__file__).resolve().parent
-    return source_digest(root, _CODE, salt=f"casadi {casadi.__version__} numpy {np.__version__}")
+    names = _CODE + (_DESIGN_CODE if design else ())
+    return source_digest(root, names, salt=f"casadi {casadi.__version__} numpy {np.__version__}")
 
 
 def _pa():
@@ -153,7 +161,7 @@ class SweepStore:
     def __init__(self, folder, spec: SweepSpec, payload: dict, *, fresh: bool = False):
         self.folder = Path(folder)
         self.spec = spec
-        self.code = code_digest()
+        self.code = code_digest(design=spec.design is not None)
         self.spec_digest = spec.digest()
         self.key = digest(self.code, self.spec_digest)
         self._lock_fd = None
@@ -196,6 +204,15 @@ class SweepStore:
                 raise ConfigError(f"sweep store {meta_path}: damaged or not a sweep's spec.json; rerun with --fresh "
                                   f"or use another --out folder") from None
             if old != self.spec_digest:
+                was = meta.get("design") or {}
+                now = payload.get("design") or {}
+                if was.get("digest") != now.get("digest"):
+                    def name(d):
+                        return f"design {d['name']!r} ({d['digest']})" if d.get("digest") else "no design"
+
+                    raise ConfigError(f"sweep store {self.folder}: holds the sweep "
+                                      f"{meta.get('spec', {}).get('name')!r} of {name(was)}, this run has {name(now)}; "
+                                      f"use another --out folder, or --fresh to discard it")
                 raise ConfigError(f"sweep store {self.folder}: holds the sweep {meta.get('spec', {}).get('name')!r} "
                                   f"of another spec (digest {old[:12]} != {self.spec_digest[:12]}); use another "
                                   f"--out folder, or --fresh to discard it")

@@ -49,6 +49,7 @@ from casmm.loop.adjoint import horizon_adjoint, interleave_seeds
 from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.params import RobotParams
+from casmm.scenario import Scenario
 from casmm.scenario.sets import SampledScenario, ScenarioSet
 from casmm.theory._json import jsonable
 from casmm.theory.sampled_data import CHATTER_TOL, loaded_contact_chatter, wall_damping
@@ -185,7 +186,8 @@ def _loop(scenario, dt, delay, contact, substeps, limits, params=None) -> Sample
                        contact=contact, limits=limits, force_noise=True, filter_input=True, params=params)
 
 
-def loop_for(member: SampledScenario, setup: SampledSetup, params: RobotParams | None = None) -> SampledLoop:
+def loop_for(member: SampledScenario, setup: SampledSetup, params: RobotParams | None = None,
+             base: Scenario | None = None) -> SampledLoop:
     """The (cached) sampled loop of one scenario: noise and filter coefficient as runtime inputs.
 
     Built on condition 1's scenario at the member's rate and surface: the condition only sets the
@@ -200,7 +202,10 @@ def loop_for(member: SampledScenario, setup: SampledSetup, params: RobotParams |
         The nominal robot (default the paper's): the controller's model ``p_ctrl`` and the initial
         state of the loop.
     """
-    base = replace(member, condition=1, draw=None, noise_std=0.0).scenario()
+    if base is None:
+        base = replace(member, condition=1, draw=None, noise_std=0.0).scenario()
+    else:   # a design's task, surface and initial state at the member's rate (the member's surface is unused)
+        base = replace(base, dt=member.dt)
     return _loop(base, member.dt, member.delay, member.contact, substeps_for(member), setup.limits, params)
 
 
@@ -349,7 +354,7 @@ class SampledProblem:
 
     def __init__(self, scenarios: ScenarioSet, setup: SampledSetup | None = None, reference=None,
                  aggregate: str = "lse", temperature: float = 0.05, alpha: float = 0.75,
-                 params: RobotParams | None = None):
+                 params: RobotParams | None = None, base: Scenario | None = None, condition_scales=None):
         if not isinstance(scenarios, ScenarioSet):
             raise ConfigError(f"scenarios: expected a ScenarioSet, got {type(scenarios).__name__}")
         if aggregate not in AGGREGATES:
@@ -361,6 +366,23 @@ class SampledProblem:
         if params is not None and not isinstance(params, RobotParams):
             raise ConfigError(f"params: expected a RobotParams or None, got {type(params).__name__}")
         self.params = params
+        # a design's problem (casmm.design, ``casmm tune --loop sampled --design``): its scenario is every
+        # member's task, surface and initial state, its conditions' (ext, unc) scales the members' by number
+        if base is not None and not isinstance(base, Scenario):
+            raise ConfigError(f"base: expected a Scenario or None, got {type(base).__name__}")
+        self.base = base
+        if condition_scales is not None:
+            condition_scales = tuple(tuple(float(v) for v in c) for c in condition_scales)
+            bad = [m.name for m in scenarios if not 1 <= m.condition <= len(condition_scales)]
+            if bad:
+                raise ConfigError(f"scenarios: {bad[0]} names condition {bad[0]}, the design has "
+                                  f"{len(condition_scales)}")
+            if base is not None:
+                odd = [m.name for m in scenarios if m.surface != "plane"]
+                if odd:
+                    raise ConfigError(f"scenarios: {odd[0]} sets a surface; with a design the surface is the "
+                                      "design's")
+        self.condition_scales = condition_scales
         setup = setup or SampledSetup()
         limits = limits_for_robot(setup.limits, params)
         if limits is not setup.limits:      # the paper robot's derived limits, re-derived for this robot
@@ -374,7 +396,7 @@ class SampledProblem:
     # ---------------------------------------------------------------- building blocks
     def loop(self, member) -> SampledLoop:
         """The (cached) sampled loop of ``member`` on the problem's robot (:func:`loop_for`)."""
-        return loop_for(member, self.setup, self.params)
+        return loop_for(member, self.setup, self.params, self.base)
 
     def n_steps(self, member) -> int:
         lp = self.loop(member)
@@ -388,8 +410,9 @@ class SampledProblem:
                         seed=member.draw or 0, n_steps=N, scales=self._scales(member))
         return [lp.initial_state(), inp["p_plant"], inp["scales"], inp["wall"], inp["noise"][None, :]]
 
-    @staticmethod
-    def _scales(member) -> tuple:
+    def _scales(self, member) -> tuple:
+        if self.condition_scales is not None:
+            return tuple(self.condition_scales[member.condition - 1])
         d = member.scenario().disturbance
         return (d.ext_scale, d.unc_scale)
 
@@ -564,6 +587,9 @@ class SampledProblem:
                "reference": {"gains": self.reference[0].to_dict(), "filter_tau": self.reference[1]}}
         if self.params is not None:   # (None: the paper robot's record, unchanged)
             out["params"] = self.params.to_dict()
+        if self.base is not None:     # a design's task (None: the members' paper scenarios, unchanged)
+            out["base_scenario"] = self.base.to_dict()
+            out["condition_scales"] = [list(c) for c in self.condition_scales or ()]
         return jsonable(out)
 
 
