@@ -129,12 +129,12 @@ def _filter_tau(args):
     return sensor.filter_tau
 
 
-def cascade_from_options(args):
+def cascade_from_options(args, base=None):
     """The :class:`~casmm.engine.cascade.CascadeSettings` of the cascade options and the gains file.
 
     Each of ``command_torque`` and ``arm_anti_windup`` is the option's if given (the option wins),
     else the ``--gains`` file's ``"cascade"`` section's (:meth:`CascadeSettings.from_dict`), else
-    the default; ``--half-linear-command`` sets ``linear_command_scale = 0.5``. In torque mode the
+    the default (``base``: a design's settings); ``--half-linear-command`` sets ``linear_command_scale = 0.5``. In torque mode the
     options are refused by :func:`_run` and a file's section does not apply (the defaults).
 
     Raises
@@ -149,7 +149,7 @@ def cascade_from_options(args):
     from casmm.engine.cascade import CASCADE_KEY, CascadeSettings
     from casmm.errors import ConfigError
 
-    settings = CascadeSettings()
+    settings = CascadeSettings() if base is None else base     # base: a design's [cascade]
     if args.mode != "cascade":
         return settings
     if args.gains not in (None, "paper"):
@@ -273,16 +273,10 @@ def _run_design(args) -> int:
         notes.append(f"--filter-tau {args.filter_tau:g} overrides the design's filter")
         opts = replace(opts, filter_tau=args.filter_tau)
     if args.mode == "cascade":
-        cascade = cascade_from_options(args) if args.gains not in (None, "paper") else design.cascade
         for dest, field in (("cascade_command", "command_torque"), ("arm_anti_windup", "arm_anti_windup")):
             if getattr(args, dest) is not None:
                 notes.append(f"--{dest.replace('_', '-')} overrides the design's cascade {field}")
-        if args.cascade_command is not None:
-            cascade = replace(cascade, command_torque=args.cascade_command)
-        if args.arm_anti_windup is not None:
-            cascade = replace(cascade, arm_anti_windup=args.arm_anti_windup == "on")
-        if args.half_linear_command:
-            cascade = replace(cascade, linear_command_scale=0.5)
+        cascade = cascade_from_options(args, base=design.cascade)
         opts = replace(opts, cascade=cascade)
     else:
         reject_inapplicable(args, {"half_linear_command": "--half-linear-command",
