@@ -84,10 +84,22 @@ def parse_window(text: str | None, T3: float):
     return (lo, hi)
 
 
+def check_certificate_scenario(scenario) -> None:
+    """Refuse a proof file for a scenario that is not one of the paper's: a certificate file names its
+    scenario by preset, which check-certificate rebuilds (a design's own task could not be re-checked)."""
+    from casmm.scenario import Scenario
+
+    if scenario not in (Scenario.paper(1), Scenario.paper(2), Scenario.nominal()):
+        raise CliError("--certificate-out: a certificate file names one of the paper's scenarios, which "
+                       "check-certificate rebuilds; the design's task (surface, trajectory, initial state or rate) "
+                       "differs, so its proof could not be re-checked")
+
+
 def write_proved_certificate(args, gains, scenario, progress, design=None) -> dict:
     """Prove the ``--certificate-name`` certificate rigorously (ball arithmetic + exact checks) on the
     region of the gains' run and write its file (``--certificate-out``); the summary for the report."""
     from casmm.loop import SimOptions
+    from casmm.params import RobotParams
     from casmm.theory.region import ConfigurationRegion
     from casmm.theory.rigorous.certificate import (
         certificate_document,
@@ -97,7 +109,8 @@ def write_proved_certificate(args, gains, scenario, progress, design=None) -> di
     from casmm.theory.runs import run_for_region
 
     window = parse_window(args.proof_window, scenario.trajectory.T3)
-    params = None if design is None else design.robot
+    params = None if design is None or design.robot == RobotParams.paper() else design.robot
+    check_certificate_scenario(scenario)
     run, _ = run_for_region(gains, scenario, SimOptions(substeps=args.substeps), params=params)
     if args.proof_tube is None:
         region, tube2 = ConfigurationRegion.from_result(run, scenario=scenario), None
@@ -106,8 +119,8 @@ def write_proved_certificate(args, gains, scenario, progress, design=None) -> di
     if progress:
         progress(f"proving {args.certificate_name} rigorously on t in {window} ({args.proof_budget} boxes per constant)")
     cert = prove_certificate(gains, args.certificate_name, scenario, region, t_range=window, budget=args.proof_budget,
-                             theta2_tube=tube2)
-    doc = certificate_document(cert, gains, args.scenario, region, window, args.proof_budget)
+                             theta2_tube=tube2, params=params)
+    doc = certificate_document(cert, gains, scenario.name, region, window, args.proof_budget, params=params)
     write_certificate(args.certificate_out, doc)
     return {"file": str(args.certificate_out), "name": cert.name, "valid": cert.valid, "rigorous": cert.rigorous,
             "failed": cert.failed, "eps3": cert.eps3, "t_range": list(window)}
@@ -137,6 +150,8 @@ def _run(args) -> int:
         scenario = design.scenario(args.scenario)
     except ConfigError as exc:
         raise CliError(f"--scenario {args.scenario}: {str(exc).splitlines()[0].removeprefix('condition: ')}") from None
+    if args.certificate_out:
+        check_certificate_scenario(scenario)      # before any work
     from casmm.loop import SimOptions
 
     s = design.sensor

@@ -132,3 +132,13 @@ def test_a_gains_file_of_another_design_warns(journey, capsys):
     assert main(["simulate", "--design", str(other), "--gains", str(journey["gains_file"]), "--json"]) == 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "was tuned for design 'user'" in err
+
+
+def test_a_proof_file_for_a_designs_task_is_refused_not_misfiled(journey, capsys, tmp_path):
+    """A certificate file names a paper scenario that check-certificate rebuilds; the design's tilted,
+    0.3 s task is not one, so writing its proof is refused in one line (nothing written)."""
+    out = tmp_path / "cert.json"
+    assert main(["verify", "--design", str(journey["design_file"]), "--ideal-sensor", "--samples", "200",
+                 "--no-optimize", "--certificates", "analytic", "--quiet", "--certificate-out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--certificate-out" in err and not out.exists()
