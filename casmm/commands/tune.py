@@ -151,6 +151,9 @@ def _run_sampled(args) -> int:
         raise CliError("--rmse-penalty: needs --rmse-target M (the specification the penalty enforces)")
     out_path = _out_file(args.out)
     design = _design(args)
+    if design is not None and design.null_space != "off":
+        raise CliError(f"--design: its null-space term ({design.null_space}) is not part of the sampled search (the "
+                       "robust law's gains only); set [null_space] mode = \"off\" or tune --loop continuous")
     if design is not None:
         reject_inapplicable(args, {"rate": "--rate", "delay": "--delay", "surface": "--surface"},
                             "with --design (its [sensor] and [surface] set them; edit the design)")

@@ -166,6 +166,8 @@ def _run(args) -> int:
     options = SimOptions(substeps=args.substeps)
     if design.limits is not None:
         notes.append("limits not applied: Theorem 1 assumes ideal actuators")
+    if design.null_space != "off":
+        notes.append(f"null-space term ({design.null_space}) not applied: Theorem 1 is about the paper's law")
     out = verify(gains, scenario, certificates=certs, n_samples=args.samples, optimize=not args.no_optimize,
                  seed=args.seed, options=options, params=design.robot, progress=progress)
     out["gains_provenance"] = prov

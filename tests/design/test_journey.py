@@ -142,3 +142,14 @@ def test_a_proof_file_for_a_designs_task_is_refused_not_misfiled(journey, capsys
                  "--no-optimize", "--certificates", "analytic", "--quiet", "--certificate-out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--certificate-out" in err and not out.exists()
+
+
+def test_sampled_tune_refuses_a_designs_null_space_term(tmp_path, capsys):
+    """The sampled search moves the robust law's gains only: a design's null-space term is refused, not dropped."""
+    from casmm.control.gains import NullSpaceGains
+
+    d = user_design().replace(null_space="damp", null_space_gains=NullSpaceGains())
+    f = write_template(tmp_path / "ns.toml", d)
+    assert main(["tune", "--loop", "sampled", "--design", str(f), "--out", str(tmp_path / "g.json"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "null-space term (damp)" in err and not (tmp_path / "g.json").exists()
