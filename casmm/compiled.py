@@ -99,6 +99,7 @@ import hashlib
 import logging
 import os
 import platform
+import re
 import shlex
 import shutil
 import socket
@@ -113,7 +114,7 @@ import casadi as ca
 from casmm.errors import CompileError
 from casmm.store import cache_dir
 
-__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "compile_keyed_library", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
 
 logger = logging.getLogger(__name__)
@@ -450,6 +451,17 @@ def _say(verbose: bool, msg: str) -> None:
         print(f"casmm.compiled: {msg}", file=sys.stderr)
 
 
+#: C characters gcc compiles per second at -O2/-O3 and at -O0/-O1 on the machines casmm was measured on
+#: (the closed-loop step library: 62 kB in 1.7 s at -O3; casmm 0.4's 232 kB horizon in 4.7 s).
+_COMPILE_RATE = {"optimised": 35e3, "quick": 100e3}
+
+
+def compile_estimate(n_chars: int, flags: tuple[str, ...]) -> float:
+    """Rough wall time (s) of compiling ``n_chars`` of generated C with ``flags`` (for the message only)."""
+    quick = not any(f in ("-O2", "-O3", "-Ofast") for f in flags)
+    return n_chars / _COMPILE_RATE["quick" if quick else "optimised"]
+
+
 def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_dir: Path, entry: Path,
            verbose: bool, extra: dict[str, str] | None = None) -> None:
     """Compile into a private folder, then publish ``.c``, the integrity record, ``extra`` files
@@ -467,13 +479,21 @@ def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_
         so_tmp = tmp / f"lib{name}.so"
         cmd = [*cc, "-shared", "-fPIC", *flags, "-o", str(so_tmp), str(c_path), "-lm"]
         _say(verbose, f"compiling {name!r}: {shlex.join(cmd)}")
+        estimate = compile_estimate(len(source), flags)
+        if estimate > 1.0:
+            # the one line a user sees before a wait (the casmm command line shows INFO on stderr)
+            logger.info("compiling %s: %.0f kB of C with %s, about %.0f s (once: cached in %s)", name,
+                        len(source) / 1e3, " ".join(flags), estimate, cache_dir)
         _run_compiler(cmd)
         _fsync(so_tmp)
         size, sha = _file_digest(so_tmp)
         record_tmp = tmp / f"lib{name}.so{_RECORD_SUFFIX}"
         record_tmp.write_text(f"{sha} {size}\n")
         _fsync(record_tmp)
-        _say(verbose, f"compiled in {time.perf_counter() - t0:.2f} s ({size} B, sha256 {sha[:12]})")
+        elapsed = time.perf_counter() - t0
+        _say(verbose, f"compiled in {elapsed:.2f} s ({size} B, sha256 {sha[:12]})")
+        if estimate > 1.0:
+            logger.info("compiled %s in %.1f s", name, elapsed)
         so_path = entry / f"lib{name}.so"
         os.replace(c_path, entry / f"{name}.c")
         os.replace(record_tmp, _record_path(so_path))  # before the library: a present .so has its record
@@ -689,3 +709,109 @@ def function_key(f: ca.Function) -> str:
     :func:`compile_keyed` of a large Function built from it (its ``mapaccum``, a gradient).
     """
     return hashlib.sha256(_c_source(f, [], False).encode()).hexdigest()
+
+
+# an input load as CasADi generates it, and an input pointer set to NULL for a call it makes
+_INPUT_LOAD = re.compile(r"\barg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
+_NULL_INPUT = re.compile(r"\barg\d*\[\d+\]\s*=\s*0\s*;")
+
+
+def without_input_tests(source: str) -> str:
+    """``source`` with every ``arg[i]? arg[i][j] : 0`` input load written ``arg[i][j]``.
+
+    Valid only when no caller passes a NULL input (see :func:`compile_keyed_library`'s
+    ``inputs_present``); returned unchanged when the generated code itself passes one to a call.
+    """
+    if _NULL_INPUT.search(source):
+        return source
+    return _INPUT_LOAD.sub(r"arg[\1][\2]", source)
+
+
+def compile_keyed_library(key: str, build, *, name: str, extra_source: str = "", flags: tuple[str, ...] = ("-O1",),
+                          cache_dir: str | Path | None = None, compiler: str | None = None,
+                          inputs_present: bool = False, verbose: bool = False) -> Path:
+    """Several Functions and a caller's C code as one cached shared library; returns its checked path.
+
+    The library of :func:`compile_keyed` for Functions that are driven from C rather than called
+    one at a time through CasADi: ``build() -> list of casadi.Function`` (generated into one C
+    file, each under its own name) and ``extra_source`` (C appended to it, e.g. a loop that calls
+    them: :mod:`casmm.steplib`). The cache protocol is the one of :func:`compile_keyed`: a hit does
+    not call ``build``; the size and sha256 of the library and the interface of every Function
+    (``lib<name>.so.iface``) are checked before the path is returned, and a damaged or foreign
+    entry is rebuilt with a :class:`DamagedCacheWarning`.
+
+    Parameters
+    ----------
+    key : str
+        Cheap identity of the Functions and of ``extra_source`` (hashed with both's meaning: the
+        caller must cover what they depend on; ``extra_source`` itself is added to the key here).
+    build : callable
+        ``build() -> list of casadi.Function``; called only on a miss.
+    name : str
+        The library's name (``lib<name>.so``, a C identifier).
+    extra_source : str
+        C code appended to the generated file (it may call the Functions by name).
+    inputs_present : bool
+        The caller promises that every input of every Function is given at every call (never a
+        NULL pointer, as :mod:`casmm.steplib`'s loop guarantees). CasADi guards each input load
+        with a NULL test (``arg[i] ? arg[i][j] : 0``); that branch makes each loaded angle a
+        phi node, and gcc then does not pair ``sin`` and ``cos`` of it into one ``sincos``. With
+        the promise the tests are removed (:func:`without_input_tests`), unless a call inside the
+        generated code passes a NULL input itself, in which case the source is kept as generated.
+        The arithmetic is unchanged (glibc's ``sincos`` is its ``sin`` and ``cos``; tested).
+    flags, cache_dir, compiler, verbose
+        As in :func:`compile_function`.
+
+    Returns
+    -------
+    pathlib.Path
+        The library, intact and with the recorded interface; load it with ``ctypes`` or
+        ``casadi.external(function_name, path)``.
+    """
+    if not isinstance(key, str) or not key:
+        raise TypeError(f"key: expected a non-empty string, got {key!r}")
+    if not isinstance(name, str) or not name.isidentifier():
+        raise TypeError(f"name: expected a C identifier, got {name!r}")
+    flags = _check_flags(flags)
+    cc = _require_compiler(compiler)
+    cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    source_key = hashlib.sha256(extra_source.encode()).hexdigest()
+    entry = cache_dir / _cache_key(f"library\0{name}\0{source_key}\0{bool(inputs_present)}\0{key}", cc, flags)
+    so_path = entry / f"lib{name}.so"
+    iface_path = so_path.with_name(so_path.name + _IFACE_SUFFIX)
+
+    def produce():
+        fs = list(build())
+        if not fs or not all(isinstance(f, ca.Function) and not f.is_null() for f in fs):
+            raise TypeError(f"build: expected a non-empty list of casadi.Function, got {fs!r}")
+        cg = ca.CodeGenerator(f"{name}.c", {})
+        for f in fs:
+            cg.add(f)
+        try:
+            body = cg.dump()
+        except RuntimeError as exc:
+            raise CompileError(f"CasADi could not generate C for library {name!r}: {exc}") from None
+        if inputs_present:
+            body = without_input_tests(body)
+        source = ("/* Generated by CasADi via casmm.compiled (library). */\n"
+                  "#ifdef __cplusplus\nextern \"C\" {\n#endif\n\n" + body + "\n" + extra_source
+                  + "\n#ifdef __cplusplus\n} /* extern \"C\" */\n#endif\n")
+        iface = "".join(_interface(f) for f in fs)
+        _build(name, source, cc, flags, cache_dir, entry, verbose, extra={iface_path.name: iface})
+
+    def load():
+        reason = _check_integrity(so_path)
+        if reason is not None:
+            return None, reason
+        try:
+            want = iface_path.read_text()
+        except (OSError, UnicodeDecodeError):
+            return None, "no integrity record of its interface"
+        names = [ln.split()[0] for ln in want.splitlines() if ln and not ln.startswith(("in ", "out "))]
+        try:
+            got = "".join(_interface(ca.external(n, str(so_path))) for n in names)
+        except RuntimeError:
+            return None, f"does not load as the Functions {names}"
+        return (so_path, None) if got == want and names else (None, "interface differs from its record")
+
+    return _cached(entry, so_path, load, produce, cache_dir, cc, flags, verbose, hit="cache hit (library)")

@@ -16,7 +16,7 @@ PKG = Path(casmm.__file__).resolve().parent
 #: The layers, lowest first: a module may import its own layer and the ones before it.
 #: Names are the first component below ``casmm`` (a module or a subpackage).
 LAYERS = (
-    ("base", {"params", "errors", "modes", "_validate", "_documents", "_linalg", "compiled", "store"}),
+    ("base", {"params", "errors", "modes", "_validate", "_documents", "_linalg", "compiled", "steplib", "store"}),
     ("model", {"model"}),
     ("scenario", {"scenario"}),
     ("control", {"control"}),

@@ -33,6 +33,7 @@ import functools
 import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,16 +41,16 @@ import casadi as ca
 import numpy as np
 
 from casmm import modes
-from casmm.compiled import EXACT_FLAGS, compile_keyed
+from casmm.compiled import EXACT_FLAGS, function_key
 from casmm.errors import ConfigError
 from casmm.loop.continuous import ClosedLoop
 from casmm.loop.inputs import pack_inputs
 from casmm.loop.integrate import DIVERGENCE_LIMIT
 from casmm.loop.signals import OUTPUTS
 from casmm.params import PARAM_NAMES, RobotParams
-from casmm.store import digest, source_digest
+from casmm.steplib import StepLibrary, compile_step_library
 
-__all__ = ["BatchSimulator", "BatchResult", "METRIC_KEYS", "DEFAULT_FLAGS", "FAST_FLAGS", "batch_run_function"]
+__all__ = ["BatchSimulator", "BatchResult", "METRIC_KEYS", "DEFAULT_FLAGS", "FAST_FLAGS", "batch_run_function", "run_parts"]
 
 #: Metrics :class:`BatchResult` holds per run, named and defined as in
 #: :func:`casmm.loop.metrics.compute_metrics` (equal to round-off).
@@ -59,8 +60,6 @@ METRIC_KEYS: tuple[str, ...] = (
     "contact_start", "n_contact_switches", "min_lambda_contact", "peak_tauL", "peak_tauR", "peak_tau1", "peak_tau2",
     "peak_tau", "heading_range")
 
-#: The casmm package folder, whose source digest is part of the per-run library's key.
-_PACKAGE = Path(__file__).resolve().parents[1]
 
 #: Compiler flags of the per-run library (docs/simulation.md "Batched runs and speed"; CPU time
 #: per 12 s run, robust controller, min of 10 interleaved calls: -O1 23.5 ms, these 20.5 ms):
@@ -146,19 +145,31 @@ def _cached_run_function(loop: ClosedLoop) -> ca.Function:
     return batch_run_function(loop)
 
 
-def batch_run_function(loop: ClosedLoop) -> ca.Function:
-    """``casmm_run(x0, g, p_ctrl, p_plant, scales) -> (metrics, diverged_at)`` for one run of ``loop``.
+def _acc_slots(loop: ClosedLoop) -> tuple:
+    """The accumulator of one run: the state, the step count and the running metrics."""
+    return (("x", loop.n_x), ("k", 1)) + tuple((name, size) for name, size, _ in _ACC)
 
-    ``metrics`` is the column of :data:`METRIC_KEYS` (raw: the post-processing of
-    :meth:`BatchSimulator.run` turns the "no contact" sentinels into compute_metrics' values);
-    ``diverged_at`` is ``k dt`` of the first state row ``X[k]`` that fails the divergence test,
-    or ``inf``.
+
+def _acc_init(loop: ClosedLoop, x0):
+    """The accumulator before the first step of a run from ``x0``."""
+    return ca.vertcat(x0, 0, *[ca.DM.ones(size) * init for _, size, init in _ACC])
+
+
+@functools.lru_cache(maxsize=8)
+def run_parts(loop: ClosedLoop) -> tuple[ca.Function, ca.Function]:
+    """``(casmm_run_step, casmm_run_final)``: one step of a run with its metrics, and the metrics at the end.
+
+    ``casmm_run_step(acc, ref, g, p_ctrl, p_plant, scales) -> acc_next`` advances the accumulator
+    ``[x, k, running metrics]`` by :attr:`ClosedLoop.step_tabulated` at ``t = k dt`` (``ref``: the
+    reference row of step ``k``, :attr:`ClosedLoop.reference`); ``casmm_run_final(acc) -> (metrics,
+    diverged_at)`` turns the accumulator after the last step into :data:`METRIC_KEYS` (divided by the
+    step count ``k``, the horizon length). The compiled batch drives the first from C with the horizon
+    a runtime input (:mod:`casmm.steplib`); :func:`batch_run_function` folds the same two.
     """
     sc = loop.scenario
-    n, dt, n_x, n_g = sc.n_steps, sc.dt, loop.n_x, loop.controller.n_g
+    dt, n_x, n_g = sc.dt, loop.n_x, loop.controller.n_g
     n_p = len(PARAM_NAMES)
-    head = (("x", n_x), ("k", 1), ("g", n_g), ("p_ctrl", n_p), ("p_plant", n_p), ("scales", 2))
-    slots = head + tuple((name, size) for name, size, _ in _ACC)
+    slots = _acc_slots(loop)
     n_acc = sum(s for _, s in slots)
 
     # the running metrics as one SX Function of (S, k, x_next, this step's outputs): one call per step
@@ -175,20 +186,20 @@ def batch_run_function(loop: ClosedLoop) -> ca.Function:
                          {"cse": True})
 
     A = ca.MX.sym("acc", n_acc)
+    R = ca.MX.sym("ref", loop.n_ref)
+    g, pc, pp, scl = ca.MX.sym("g", n_g), ca.MX.sym("p_ctrl", n_p), ca.MX.sym("p_plant", n_p), ca.MX.sym("scales", 2)
     a = _split_acc(A, slots)
     k = a["k"]
     t = k * dt                     # = numpy's arange(n) * dt, bit for bit (k is an exact integer)
-    res = loop.step(a["x"], t, a["g"], a["p_ctrl"], a["p_plant"], a["scales"])
+    res = loop.step_tabulated(a["x"], t, R, g, pc, pp, scl)
     x_next, o = res[0], dict(zip((name for name, _ in OUTPUTS), res[1:]))
-    S_next = update(A[sum(s for _, s in head):], k, x_next, *[o[name] for name in used])
-    acc_step = ca.Function("casmm_run_step", [A], [ca.vertcat(x_next, k + 1, A[n_x + 1:sum(s for _, s in head)],
-                                                              S_next)], ["acc"], ["acc_next"])
-    horizon = nested_fold(acc_step, n)
+    S_next = update(A[n_x + 1:], k, x_next, *[o[name] for name in used])
+    acc_step = ca.Function("casmm_run_step", [A, R, g, pc, pp, scl], [ca.vertcat(x_next, k + 1, S_next)],
+                           ["acc", "ref", "g", "p_ctrl", "p_plant", "scales"], ["acc_next"])
 
-    x0, g = ca.MX.sym("x0", n_x), ca.MX.sym("g", n_g)
-    pc, pp, scl = ca.MX.sym("p_ctrl", n_p), ca.MX.sym("p_plant", n_p), ca.MX.sym("scales", 2)
-    acc0 = ca.vertcat(x0, 0, g, pc, pp, scl, *[ca.DM.ones(size) * init for _, size, init in _ACC])
-    f = _split_acc(horizon(acc0), slots)
+    Af = ca.MX.sym("acc", n_acc)
+    f = _split_acc(Af, slots)
+    n = f["k"]                     # the number of steps taken: an exact integer, as the horizon length
     se = f["se_X"]  # X_T order (y, z, x), as in compute_metrics
     m = {"rmse_x": ca.sqrt(se[2] / n), "rmse_y": ca.sqrt(se[0] / n), "rmse_z": ca.sqrt(se[1] / n),
          "rmse_f": ca.sqrt(f["se_f"] / n), "tec": f["tec"] * dt, "max_force_err": f["max_ef"],
@@ -199,7 +210,36 @@ def batch_run_function(loop: ClosedLoop) -> ca.Function:
     for i, name in enumerate(("tauL", "tauR", "tau1", "tau2")):
         m[f"tv_{name}"] = f["tv"][i]
         m[f"peak_{name}"] = f["peak"][i]
-    return ca.Function("casmm_run", [x0, g, pc, pp, scl], [ca.vertcat(*[m[k] for k in METRIC_KEYS]), f["div"]],
+    final = ca.Function("casmm_run_final", [Af], [ca.vertcat(*[m[k] for k in METRIC_KEYS]), f["div"]],
+                        ["acc"], ["metrics", "diverged_at"])
+    return acc_step, final
+
+
+def batch_run_function(loop: ClosedLoop) -> ca.Function:
+    """``casmm_run(x0, g, p_ctrl, p_plant, scales) -> (metrics, diverged_at)`` for one run of ``loop``.
+
+    :func:`run_parts` folded over the scenario's horizon in CasADi (the VM backend of
+    :class:`BatchSimulator`; the compiled backend drives the same parts from C). ``metrics`` is
+    the column of :data:`METRIC_KEYS` (raw: the post-processing of :meth:`BatchSimulator.run` turns
+    the "no contact" sentinels into compute_metrics' values); ``diverged_at`` is ``k dt`` of the
+    first state row ``X[k]`` that fails the divergence test, or ``inf``.
+    """
+    sc = loop.scenario
+    n_x, n_g, n_p = loop.n_x, loop.controller.n_g, len(PARAM_NAMES)
+    acc_step, final = run_parts(loop)
+    n_acc = acc_step.nnz_in(0)
+    # the runtime inputs ride in the fold's accumulator, one column per run (never repeated per step)
+    B = ca.MX.sym("acc", n_acc + n_g + 2 * n_p + 2)
+    A, rest = B[0:n_acc], B[n_acc:]
+    g, pc, pp, scl = rest[0:n_g], rest[n_g:n_g + n_p], rest[n_g + n_p:n_g + 2 * n_p], rest[n_g + 2 * n_p:]
+    t = A[n_x] * sc.dt
+    step = ca.Function("casmm_run_step_vm", [B], [ca.vertcat(acc_step(A, loop.reference(t), g, pc, pp, scl), rest)],
+                       ["acc"], ["acc_next"])
+    horizon = nested_fold(step, sc.n_steps)
+    x0, g0 = ca.MX.sym("x0", n_x), ca.MX.sym("g", n_g)
+    pc0, pp0, sc0 = ca.MX.sym("p_ctrl", n_p), ca.MX.sym("p_plant", n_p), ca.MX.sym("scales", 2)
+    out = horizon(ca.vertcat(_acc_init(loop, x0), g0, pc0, pp0, sc0))
+    return ca.Function("casmm_run", [x0, g0, pc0, pp0, sc0], final(out[0:n_acc]),
                        ["x0", "g", "p_ctrl", "p_plant", "scales"], ["metrics", "diverged_at"])
 
 
@@ -270,22 +310,58 @@ class BatchSimulator:
 
     @functools.cached_property
     def run_function(self) -> ca.Function:
-        """The per-run Function (:func:`batch_run_function`) for this backend.
+        """The per-run Function of the VM backend (:func:`batch_run_function`, the horizon baked in)."""
+        return _cached_run_function(self.loop)
 
-        Compiled: keyed on the step's C source, the horizon length and the digest of casmm's
-        source (:func:`casmm.compiled.compile_keyed`), so a cache hit (e.g. in a fresh sweep
-        worker) skips building the 12,000-step fold (~0.8 s).
+    @functools.cached_property
+    def library(self) -> StepLibrary:
+        """The compiled backend's library: :func:`run_parts`, driven from C (:mod:`casmm.steplib`).
+
+        Keyed on the parts' generated C, so one library serves every horizon length, batch size
+        and trajectory of this loop structure; a cache hit (e.g. in a fresh sweep worker) loads it
+        without compiling.
         """
-        if self.backend != "compiled":
-            return _cached_run_function(self.loop)
-        key = digest("casmm_run-1", source_digest(_PACKAGE, ["."]), self.loop.step_key, self.loop.scenario.n_steps)
-        return compile_keyed(key, lambda: _cached_run_function(self.loop), name="casmm_run", flags=self.flags)
+        parts = run_parts(self.loop)
+        key = "casmm_batch-1\0" + "\0".join(function_key(f) for f in parts)
+        return compile_step_library(key, lambda: list(parts), name="casmm_batch",
+                                    names=[f.name() for f in parts], flags=self.flags)
 
     def _mapped(self, n: int) -> ca.Function:
         if n not in self._maps:
             f = self.run_function
             self._maps[n] = f if n == 1 else f.map(n, "thread", min(self.threads, n))
         return self._maps[n]
+
+    def _run_compiled(self, inp: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Metrics (len(METRIC_KEYS), N) and diverged_at (N,) of the runs, driven from C in threads."""
+        loop, lib, n = self.loop, self.library, inp["n"]
+        n_steps = loop.scenario.n_steps
+        _, R = loop.reference_table(n_steps)
+        A0 = np.asarray(_acc_init(loop, np.zeros(loop.n_x)), dtype=float).ravel()
+        n_acc = A0.size
+        acc_end = np.empty((n, n_acc))
+        cols = {k: np.ascontiguousarray(inp[k].T) for k in ("x0", "g", "p_ctrl", "p_plant", "scales")}
+
+        def one(j):
+            a0 = A0.copy()
+            a0[:loop.n_x] = cols["x0"][j]
+            out = np.empty(n_acc)
+            lib.drive("casmm_run_step", n_steps, [(a0, True), (R, True)] + [(cols[k][j], False) for k in
+                                                                             ("g", "p_ctrl", "p_plant", "scales")],
+                      [out], acc=(0, 0), fold=True)
+            acc_end[j] = out
+
+        threads = min(self.threads, n)
+        if threads == 1:
+            for j in range(n):
+                one(j)
+        else:
+            # ctypes releases the GIL during the C loop, so the threads run in parallel
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(one, range(n)))
+        M, D = np.empty((n, len(METRIC_KEYS))), np.empty(n)
+        lib.drive("casmm_run_final", n, [(acc_end, True)], [M, D])
+        return M.T, D
 
     # ------------------------------------------------------------------ inputs
     def _rows(self, name, value, size, record_type, to_vector, default):
@@ -373,9 +449,11 @@ class BatchSimulator:
         for i in keep:
             if not (isinstance(i, (int, np.integer)) and 0 <= i < n):
                 raise ConfigError(f"keep: expected run indices in [0, {n}), got {i!r}")
-        F = self._mapped(n)
         t0 = time.perf_counter()
-        M, D = F(inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+        if self.backend == "compiled":
+            M, D = self._run_compiled(inp)
+        else:
+            M, D = self._mapped(n)(inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
         wall = time.perf_counter() - t0
         M = np.asarray(M, dtype=float).reshape(len(METRIC_KEYS), n)
         D = np.asarray(D, dtype=float).reshape(n)

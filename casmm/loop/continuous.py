@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -31,6 +32,7 @@ import numpy as np
 from casmm import modes
 from casmm._validate import as_number
 from casmm.compiled import EXACT_FLAGS, compile_keyed, function_key
+from casmm.steplib import compile_step_library
 from casmm.control import make_controller
 from casmm.control.base import Controller
 from casmm.control.function import REF_KEYS, affine_split, check_controller, check_scenario, law_output
@@ -44,8 +46,9 @@ from casmm.loop.signals import DESIRED_SIZES, OUTPUTS
 from casmm.model import model_functions, reduced_functions
 from casmm.params import RobotParams
 from casmm.scenario import DESIRED_OUTPUTS, Scenario, lazy_trajectory_function, trajectory_function, true_plant
+from casmm.scenario.disturbances import DISTURBANCE_FREQUENCIES, disturbance_signals
 
-__all__ = ["SimOptions", "ClosedLoop", "SimResult", "DataFields", "simulate", "CONTACT_MODES",
+__all__ = ["SimOptions", "ClosedLoop", "SimResult", "HorizonRunner", "legacy_horizon", "DataFields", "simulate", "CONTACT_MODES",
            "FORCE_MEASUREMENTS", "BACKENDS", "OUTPUTS", "REF_KEYS", "rk4_stability_factor", "RK4_REAL_LIMIT"]
 
 #: Contact models of the continuous loop (a subset of :data:`casmm.modes.CONTACT_MODES`).
@@ -206,14 +209,16 @@ class ClosedLoop:
         npl, nc = self.plant.n_x, self.controller.n_xc
         return x[0:npl], x[npl:npl + nc], x[npl + nc], x[npl + nc + 1]
 
-    def _closed_loop_rhs(self, x, t, ref, g, p_ctrl, p_plant, scales, contact):
+    def _closed_loop_rhs(self, x, t, ref, g, p_ctrl, p_plant, scales, contact, signals=None):
         """Continuous closed-loop dynamics at fixed contact flag: ``(x_dot, lambda_h, tau)``.
 
-        ``ref`` holds ``u_d, udot_d, uddot_d, lambda_d`` at ``t`` (see :data:`REF_KEYS`).
+        ``ref`` holds ``u_d, udot_d, uddot_d, lambda_d`` at ``t`` (see :data:`REF_KEYS`);
+        ``signals`` the disturbance's :func:`~casmm.scenario.disturbance_signals` at ``t`` when
+        tabulated (None: computed from ``t``).
         """
         opts = self.options
         xp, xc, x_meas, _ = self._split(x)
-        p_true, d = true_plant(t, p_plant, scales)
+        p_true, d = true_plant(t, p_plant, scales, signals)
         q, nu = self.plant.measure(xp, p_plant)
         lam_sym = ca.SX.sym("lam_meas")
         lam_meas = lam_sym if opts.force_measurement == "algebraic" else x_meas
@@ -233,7 +238,8 @@ class ClosedLoop:
     @staticmethod
     def _ref_symbols():
         syms = {k: ca.SX.sym(k, n) for k, n in REF_KEYS}
-        return syms, ca.vertcat(*syms.values())
+        sig = ca.SX.sym("signals", len(DISTURBANCE_FREQUENCIES))
+        return syms, sig, ca.vertcat(*syms.values(), sig)
 
     def _build(self):
         sc, opts = self.scenario, self.options
@@ -246,8 +252,8 @@ class ClosedLoop:
         p_plant = args[2]
         c = ca.SX.sym("contact")
         arg_names = list(INPUT_NAMES)
-        ref_s, ref_v = self._ref_symbols()
-        xd, lam, tau = self._closed_loop_rhs(x, t, ref_s, *args, c)
+        ref_s, sig_s, ref_v = self._ref_symbols()
+        xd, lam, tau = self._closed_loop_rhs(x, t, ref_s, *args, c, signals=sig_s)
         self.stage = ca.Function("casmm_stage", [x, t, ref_v, *args, c], [xd, lam, tau],
                                  ["x", "t", "ref", *arg_names, "contact"], ["xdot", "lambda_h", "tau"],
                                  {"cse": True})
@@ -255,7 +261,8 @@ class ClosedLoop:
         # the step's own logic sees the reference at t_k as an input (from the lazy Function)
         sizes = DESIRED_SIZES
         full_ref = {k: ca.SX.sym(k, sizes[k]) for k in DESIRED_OUTPUTS}
-        full_ref_v = ca.vertcat(*full_ref.values())
+        sig0 = ca.SX.sym("signals", len(DISTURBANCE_FREQUENCIES))
+        full_ref_v = ca.vertcat(*full_ref.values(), sig0)
 
         xp, xc, x_meas, prev = self._split(x)
         ref = full_ref
@@ -264,7 +271,7 @@ class ClosedLoop:
             new = ref["contact_phase"]
         else:
             # plastic impact when the tip reaches the surface; release when the wall would pull
-            _, lam_tent, _ = self._closed_loop_rhs(ca.vertcat(xp, xc, x_meas, 1), t, ref, *args, 1)
+            _, lam_tent, _ = self._closed_loop_rhs(ca.vertcat(xp, xc, x_meas, 1), t, ref, *args, 1, signals=sig0)
             reach = ca.logic_and(gap >= 0, ca.logic_or(vn > 0, gap > 1e-6))
             new = ca.if_else(prev > 0.5, lam_tent >= -opts.release_tol, reach)
         onset = new * (1 - prev)
@@ -276,7 +283,7 @@ class ClosedLoop:
         # the step's first RK4 stage also returns the step's outputs: what they share with the
         # stage (q, nu from the plant state, the end-effector kinematics) is then computed once
         # per step instead of again in a separate outputs Function (~270 of ~6,700 ops per step)
-        xd0, lam0, tau0 = self._closed_loop_rhs(x, t, {k: full_ref[k] for k, _ in REF_KEYS}, *args, c)
+        xd0, lam0, tau0 = self._closed_loop_rhs(x, t, {k: full_ref[k] for k, _ in REF_KEYS}, *args, c, signals=sig0)
         q, nu = self.plant.measure(xp, p_plant)
         f_m, red = model_functions(), reduced_functions(sc.surface)
         outs = {"t": t, "tau": tau0, "lambda_h": lam0, "lambda_d": ref["lambda_d"],
@@ -288,27 +295,42 @@ class ClosedLoop:
         stage_first = ca.Function("casmm_stage_first", [x, t, full_ref_v, *args, c],
                                   [xd0, lam0, tau0] + [outs[n] for n in out_names], {"cse": True})
 
+        # ---- the reference of one step, tabulated: the same expressions at the same times as the
+        # step would evaluate them, so a table row is bit for bit what the step computed inline
+        Tm = ca.MX.sym("t")
+        lazy = lazy_trajectory_function(sc.trajectory, sc.surface)
+        h = dt / opts.substeps
+
+        def ref_at(tt):  # a stage's row: REF_KEYS and the disturbance's time signals
+            d = dict(zip(DESIRED_OUTPUTS, lazy(tt)))
+            return ca.vertcat(*[d[k] for k, _ in REF_KEYS], disturbance_signals(tt))
+
+        blocks = [ca.vertcat(*lazy(Tm), disturbance_signals(Tm))]
+        for i in range(opts.substeps):
+            ti = Tm + i * h  # as rk4_substeps forms it
+            blocks += ([ref_at(ti)] if i else []) + [ref_at(ti + h / 2), ref_at(ti + h)]
+        self.reference = ca.Function("casmm_reference", [Tm], [ca.vertcat(*blocks)], ["t"], ["ref"])
+        n_sig = len(DISTURBANCE_FREQUENCIES)
+        n_full, n_ref = sum(sizes[k] for k in DESIRED_OUTPUTS) + n_sig, sum(n for _, n in REF_KEYS) + n_sig
+        self.n_ref = self.reference.nnz_out(0)
+
         # ---- MX step: contact logic, lazy projection, RK4 over the SX stage
         X = ca.MX.sym("x", self.n_x)
-        Tm = ca.MX.sym("t")
+        Rm = ca.MX.sym("ref", self.n_ref)
         A = input_symbols(ca.MX.sym, self.controller.n_g)
-        lazy = lazy_trajectory_function(sc.trajectory, sc.surface)
-        R0 = ca.vertcat(*lazy(Tm))
+        R0 = Rm[0:n_full]
         new_m, onset_m, gap_m, vn_m = contact_fn(X, Tm, R0, *A)
         xp_on = on_contact(onset_m, X[0:npl], A[2])
         X0 = ca.vertcat(xp_on, X[npl:npl + nc + 1], new_m)
 
-        def ref_at(tt):
-            d = dict(zip(DESIRED_OUTPUTS, lazy(tt)))
-            return ca.vertcat(*[d[k] for k, _ in REF_KEYS])
+        offsets = np.cumsum([0] + [sizes[k] for k in DESIRED_OUTPUTS] + [n_sig]).tolist()
+        r_start = dict(zip(DESIRED_OUTPUTS + ("signals",), ca.vertsplit(R0, offsets)))
+        r0 = ca.vertcat(*[r_start[k] for k, _ in REF_KEYS], r_start["signals"])
+        sub = [Rm[j:j + n_ref] for j in range(n_full, self.n_ref, n_ref)]
 
-        offsets = np.cumsum([0] + [sizes[k] for k in DESIRED_OUTPUTS]).tolist()
-        r_start = dict(zip(DESIRED_OUTPUTS, ca.vertsplit(R0, offsets)))
-        r0 = ca.vertcat(*[r_start[k] for k, _ in REF_KEYS])
-        h = dt / opts.substeps
-
-        def refs(i, ti):  # the reference at the sub-step's start, mid-point and end
-            return (r0 if i == 0 else ref_at(ti),), (ref_at(ti + h / 2),), (ref_at(ti + h),)
+        def refs(i, ti):  # the tabulated reference at the sub-step's start, mid-point and end
+            j = 3 * i - 1 if i else 0  # sub-step i > 0 has its own start row, then mid, end
+            return ((r0 if i == 0 else sub[j]),), (sub[j + (1 if i else 0)],), (sub[j + (2 if i else 1)],)
 
         X1, (lam0_m, tau0_m, *outs_m) = rk4_substeps(
             lambda xs, ti, r: self.stage(xs, ti, r, *A, new_m), X0, Tm, h, opts.substeps, refs,
@@ -318,8 +340,15 @@ class ClosedLoop:
             X1 = ca.vertcat(X1[0:i], lam0_m, X1[i + 1:])
         o = dict(zip(out_names, outs_m))
         o.update(gap_before=gap_m, vn_before=vn_m)
-        self.step = ca.Function("casmm_step", [X, Tm, *A], [X1] + [o[n] for n, _ in OUTPUTS],
-                                ["x", "t", *arg_names], ["x_next"] + [f"y_{n}" for n, _ in OUTPUTS])
+        out_list = [o[n] for n, _ in OUTPUTS]
+        y_names = [f"y_{n}" for n, _ in OUTPUTS]
+        self.step_tabulated = ca.Function("casmm_step_r", [X, Tm, Rm, *A], [X1] + out_list,
+                                          ["x", "t", "ref", *arg_names], ["x_next"] + y_names)
+        # the step with its reference computed inside (the form every caller of ``step`` takes)
+        Xs, Ts = ca.MX.sym("x", self.n_x), ca.MX.sym("t")
+        As = input_symbols(ca.MX.sym, self.controller.n_g)
+        self.step = ca.Function("casmm_step", [Xs, Ts, *As], self.step_tabulated(Xs, Ts, self.reference(Ts), *As),
+                                ["x", "t", *arg_names], ["x_next"] + y_names)
 
     @functools.cached_property
     def horizon(self) -> ca.Function:
@@ -353,18 +382,48 @@ class ClosedLoop:
                 **pack_inputs(self.controller, self.scenario, self.params, gains, params_ctrl, params_plant, scales)}
 
     @functools.cached_property
-    def _compiled_horizon(self):
-        # keyed on the step's C source: a cache hit needs neither the mapaccum nor its C (0.5 s)
-        return compile_keyed(f"casmm_horizon-1\0{self.step_key}\0{self.scenario.n_steps}", lambda: self.horizon,
-                             name="casmm_horizon", flags=EXACT_FLAGS)
+    def runner(self) -> "HorizonRunner":
+        """The compiled horizon :meth:`run` calls: the step library driven ``n`` times from C.
+
+        Compiled on first use (:class:`HorizonRunner`); one library per loop structure, whatever the
+        horizon length, the trajectory or the inputs.
+        """
+        return HorizonRunner(self)
+
+    @functools.cached_property
+    def _reference_library(self):
+        ref = self.reference
+        return compile_step_library(f"casmm_reference-1\0{function_key(ref)}", lambda: [ref], name="casmm_ref",
+                                    names=[ref.name()], flags=EXACT_FLAGS)
+
+    def reference_table(self, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, R)`` of a horizon of ``n_steps``: ``t_k = k dt`` and row ``k`` of :attr:`reference` at ``t_k``.
+
+        Computed once per length by the compiled :attr:`reference` (a small library of its own,
+        so the step library does not depend on the trajectory) and kept: it depends on time only,
+        and every run of this loop reads it (the step read it three times per step, 14 % of its
+        instructions, when it was computed inside).
+        """
+        tables = self.__dict__.setdefault("_tables", {})
+        if n_steps not in tables:
+            t = np.arange(n_steps) * self.scenario.dt  # = ClosedLoop.inputs' t_k, bit for bit
+            R = np.empty((n_steps, self.n_ref))
+            self._reference_library.drive("casmm_reference", n_steps, [(t, True)], [R])
+            for v in (t, R):
+                v.setflags(write=False)  # shared by every run (and thread) of the loop
+            if len(tables) >= 4:
+                tables.pop(next(iter(tables)))
+            tables[n_steps] = (t, R)
+        return tables[n_steps]
 
     @functools.cached_property
     def horizon_broadcast(self) -> ca.Function:
         """:attr:`horizon` with ``g, p_ctrl, p_plant, scales`` as single columns, repeated inside.
 
         ``(x0, t, g, p_ctrl, p_plant, scales) -> (X, *OUTPUTS)`` with the same arithmetic as
-        :attr:`horizon` (the repetition is a copy): a call passes 62 numbers instead of 12,000
-        columns of them, which CasADi's Python layer would otherwise expand on every call.
+        :attr:`horizon` (the repetition is a copy). The compiled form of casmm 0.4
+        (:func:`legacy_horizon`: the horizon length and the reference baked into the code), kept as
+        the baseline of ``casmm bench`` and as a second formulation the tests compare with.
         """
         n = self.scenario.n_steps
         h = self.horizon
@@ -373,17 +432,23 @@ class ClosedLoop:
         return ca.Function("casmm_horizon_b", [x0, t, *A], h(x0, t, *[ca.repmat(a, 1, n) for a in A]),
                            [h.name_in(i) for i in range(h.n_in())], h.name_out())
 
-    @functools.cached_property
-    def _buffered(self) -> "_BufferedCall":
-        # -O3 -march=native without contraction: 21 -> 18 ms a run, bit-identical to -O1 (tested)
-        F = compile_keyed(f"casmm_horizon_b-1\0{self.step_key}\0{self.scenario.n_steps}",
-                          lambda: self.horizon_broadcast, name="casmm_horizon_b", flags=EXACT_FLAGS)
-        return _BufferedCall(F, self.scenario.n_steps, self.scenario.dt)
-
     def horizon_function(self, backend: str = "vm") -> ca.Function:
-        """The horizon Function for ``backend`` (``vm`` or ``compiled``)."""
+        """The horizon as a Function for ``backend``: ``(x0, t, g, p_ctrl, p_plant, scales) -> (X, *OUTPUTS)``.
+
+        ``vm``: :attr:`horizon`. ``compiled``: the compiled step and reference of :attr:`runner`
+        mapped in CasADi (no compile per horizon length; :meth:`run` drives the same library from
+        C instead, which skips CasADi's per-step call overhead).
+        """
         modes.check_mode("backend", backend, BACKENDS)
-        return self.horizon if backend == "vm" else self._compiled_horizon
+        if backend == "vm":
+            return self.horizon
+        step_c = self.runner.step_lib.functions["casmm_step_r"]
+        ref_c = self._reference_library.functions["casmm_reference"]
+        X, T = ca.MX.sym("x", self.n_x), ca.MX.sym("t")
+        A = input_symbols(ca.MX.sym, self.controller.n_g)
+        step = ca.Function("casmm_step_c", [X, T, *A], step_c(X, T, ref_c(T), *A), self.step.name_in(),
+                           self.step.name_out())
+        return step.mapaccum("casmm_horizon", self.scenario.n_steps)
 
     def run(self, backend: str = "vm", gains=None, params_ctrl=None, params_plant=None, scales=None, *,
             x0=None) -> SimResult:
@@ -416,8 +481,8 @@ class ClosedLoop:
         args = [inp[k] for k in ("x0", "g", "p_ctrl", "p_plant", "scales")]
         t0 = time.perf_counter()
         if backend == "compiled":
-            # generated code called on preallocated buffers (no per-call conversion by CasADi)
-            X, outs = self._buffered(*args)
+            # the step library driven from C on preallocated arrays (no per-call conversion by CasADi)
+            X, outs = self.runner(*args)
             wall = time.perf_counter() - t0
             # kept as the buffer wrote them: (n_steps, rows), C order, no copy (a transposing copy
             # to the VM's former layout cost 2-3 ms of a 20 ms run)
@@ -545,6 +610,57 @@ class _BufferedCall:
         if ret != 0:
             raise RuntimeError(f"{self.F.name()}: evaluation failed (return code {ret})")
         return outs[0], outs[1:]
+
+
+class HorizonRunner:
+    """A loop's compiled horizon with the number of steps a runtime input (issue 28).
+
+    The step library (:func:`casmm.steplib.compile_step_library`) holds
+    ``casmm_step_r(x, t, ref, g, p_ctrl, p_plant, scales)`` (:attr:`ClosedLoop.step_tabulated`):
+    the step with its reference read from a table (:meth:`ClosedLoop.reference_table`, a library
+    of its own), so it depends on neither the horizon length nor the trajectory — one compile per
+    loop structure; a run drives it ``n`` times from C.
+
+    Both libraries are built with :data:`casmm.compiled.EXACT_FLAGS`; the numbers equal the VM's
+    :attr:`ClosedLoop.horizon` bit for bit (tests/loop/test_continuous.py).
+    """
+
+    def __init__(self, loop: ClosedLoop, flags: tuple[str, ...] = EXACT_FLAGS):
+        self.loop, self.flags = loop, tuple(flags)
+        st = loop.step_tabulated
+        self.step_lib = compile_step_library(f"casmm_step_r-1\0{function_key(st)}", lambda: [st], name="casmm_loop",
+                                             names=[st.name()], flags=self.flags)
+        self._sizes_out = self.step_lib.sizes(st.name())[1]
+
+    @property
+    def library(self) -> Path:
+        """Path of the step library (what ``casmm bench`` times)."""
+        return self.step_lib.path
+
+    def __call__(self, x0, g, p_ctrl, p_plant, scales, n_steps: int | None = None):
+        """``(X, outputs)`` of one run: ``X`` (n_steps, n_x) the states after each step, ``outputs``
+        one (n_steps, size) array per :data:`OUTPUTS` entry (C order: time along axis 0)."""
+        n = self.loop.scenario.n_steps if n_steps is None else n_steps
+        t, R = self.loop.reference_table(n)
+        X = np.empty((n, self.loop.n_x))
+        outs = [np.empty((n, size)) for size in self._sizes_out[1:]]
+        vec = [np.ascontiguousarray(np.asarray(v, dtype=float).ravel()) for v in (x0, g, p_ctrl, p_plant, scales)]
+        self.step_lib.drive("casmm_step_r", n, [(vec[0], True), (t, True), (R, True)] + [(v, False) for v in vec[1:]],
+                            [X, *outs], acc=(0, 0))
+        return X, outs
+
+
+def legacy_horizon(loop: ClosedLoop) -> "_BufferedCall":
+    """casmm 0.4's compiled horizon of ``loop``: the length and the reference baked into the code.
+
+    :attr:`ClosedLoop.horizon_broadcast` compiled with :data:`casmm.compiled.EXACT_FLAGS` and called on
+    preallocated buffers; ``__call__(x0, g, p_ctrl, p_plant, scales) -> (X, outputs)`` as
+    :class:`HorizonRunner`. The baseline ``casmm bench`` divides by, and a second formulation of the
+    same arithmetic for the tests; :meth:`ClosedLoop.run` does not use it.
+    """
+    F = compile_keyed(f"casmm_horizon_b-1\0{loop.step_key}\0{loop.scenario.n_steps}",
+                      lambda: loop.horizon_broadcast, name="casmm_horizon_b", flags=EXACT_FLAGS)
+    return _BufferedCall(F, loop.scenario.n_steps, loop.scenario.dt)
 
 
 def simulate(controller="robust", condition: int | None = 1, *, gains=None, plant="task", contact="scheduled",

@@ -36,7 +36,8 @@ from casmm.model import model_functions
 from casmm.params import PARAM_NAMES
 from casmm.scenario.trajectories import _as_time, _finite_real, _shown
 
-__all__ = ["Disturbance", "true_plant", "uncertainty_disturbance", "D_EXT_AMPLITUDES", "PERTURBED_PARAMS"]
+__all__ = ["Disturbance", "true_plant", "uncertainty_disturbance", "D_EXT_AMPLITUDES", "PERTURBED_PARAMS",
+           "DISTURBANCE_FREQUENCIES", "disturbance_signals"]
 
 N_Q, N_P = 5, len(PARAM_NAMES)
 
@@ -53,6 +54,26 @@ PERTURBED_PARAMS: dict[str, tuple[str, float, float]] = {
     "f_1": ("absolute", 0.01, 3.0),
     "f_2": ("absolute", 0.01, 3.0),
 }
+
+#: The angular frequencies (rad/s) of every ``sin(w t)`` the disturbance reads, in the order of
+#: :func:`disturbance_signals`.
+DISTURBANCE_FREQUENCIES: tuple[float, ...] = tuple(sorted({w for _, w in D_EXT_AMPLITUDES}
+                                                          | {w for _, _, w in PERTURBED_PARAMS.values()}))
+
+
+def disturbance_signals(t):
+    """``sin(w t)`` for each of :data:`DISTURBANCE_FREQUENCIES`: the disturbance's time-only part.
+
+    A loop that tabulates them once per horizon (they depend on time only) passes them back as
+    ``signals`` to :func:`true_plant`; the expressions are the ones it would form itself
+    (``sin(w * t)``), so the values are the same bit for bit.
+    """
+    return ca.vertcat(*[ca.sin(w * t) for w in DISTURBANCE_FREQUENCIES])
+
+
+def _sine(t, w, signals):
+    """``sin(w t)``: computed, or read from ``signals`` (:func:`disturbance_signals` at ``t``)."""
+    return ca.sin(w * t) if signals is None else signals[DISTURBANCE_FREQUENCIES.index(w)]
 
 
 def _as_param_vector(p_nom) -> ca.SX:
@@ -125,16 +146,17 @@ class Disturbance:
         """True when both scales are zero (plant = nominal model, ``d = 0``)."""
         return self.ext_scale == 0.0 and self.unc_scale == 0.0
 
-    def d_ext(self, t) -> ca.SX:
+    def d_ext(self, t, signals=None) -> ca.SX:
         """External disturbance ``ext_scale * d_ext(t)`` of Section 4, SX (5,), q order ``x, y, θ, θ1, θ2``.
 
         It is the ``d(t)`` of eq. (1) (left-hand side, so it opposes ``B tau``)
-        before the nonholonomic projection ``d_j = S^T d`` of eq. (6).
+        before the nonholonomic projection ``d_j = S^T d`` of eq. (6). ``signals``: the
+        :func:`disturbance_signals` at ``t`` if tabulated (else computed here).
         """
-        t = _as_time(t)
-        return ca.vertcat(*[self.ext_scale * (a * ca.sin(w * t)) for a, w in D_EXT_AMPLITUDES])
+        t = _as_time(t) if signals is None else t
+        return ca.vertcat(*[self.ext_scale * (a * _sine(t, w, signals)) for a, w in D_EXT_AMPLITUDES])
 
-    def true_params(self, t, p_nom) -> ca.SX:
+    def true_params(self, t, p_nom, signals=None) -> ca.SX:
         """Time-varying "true" plant parameters, SX (``len(PARAM_NAMES)``,).
 
         Parameters
@@ -144,6 +166,8 @@ class Disturbance:
         p_nom : casadi.SX, casadi.DM or array_like
             Nominal parameter vector in :data:`casmm.params.PARAM_NAMES` order
             (e.g. ``RobotParams.paper().vector()``).
+        signals : casadi.SX, optional
+            :func:`disturbance_signals` at ``t`` if tabulated (else computed here).
 
         Returns
         -------
@@ -152,13 +176,13 @@ class Disturbance:
             ``m_p (1 + 0.05 s sin t)``, ``f_1 + 0.01 s sin 3t``,
             ``f_2 + 0.01 s sin 3t`` (``s = unc_scale``); every other entry unchanged.
         """
-        t = _as_time(t)
+        t = _as_time(t) if signals is None else t
         p = _as_param_vector(p_nom)
         s = self.unc_scale
         entries = [p[i] for i in range(N_P)]
         for name, (kind, amp, w) in PERTURBED_PARAMS.items():
             i = PARAM_NAMES.index(name)
-            delta = s * amp * ca.sin(w * t)
+            delta = s * amp * _sine(t, w, signals)
             entries[i] = p[i] * (1 + delta) if kind == "relative" else p[i] + delta
         return ca.vertcat(*entries)
 
@@ -200,7 +224,7 @@ def uncertainty_disturbance(t, q, qd, qdd, p_nom, disturbance: Disturbance) -> c
     return dM @ qdd + dC @ qd + dN
 
 
-def true_plant(t, p, scales):
+def true_plant(t, p, scales, signals=None):
     """The plant the loop controls at ``t``: ``(p_true, d)`` of Section 4 with runtime scales.
 
     The one home of the "true plant" expressions used by every closed loop (continuous, sampled)
@@ -221,6 +245,9 @@ def true_plant(t, p, scales):
         Base (nominal) parameter vector, :data:`casmm.params.PARAM_NAMES` order.
     scales : casadi.SX or array_like
         ``(ext_scale, unc_scale)``.
+    signals : casadi.SX, optional
+        :func:`disturbance_signals` at ``t``, when the caller tabulated them (the continuous
+        loop's step reads them from its reference table); default: computed from ``t``.
 
     Returns
     -------
@@ -228,6 +255,6 @@ def true_plant(t, p, scales):
         ``(p_true, d)``: the true parameters and the additive disturbance of eq. (1).
     """
     base = Disturbance(1.0, 1.0)
-    p_true = p + scales[1] * (base.true_params(t, p) - p)
-    d = scales[0] * base.d_ext(t)
+    p_true = p + scales[1] * (base.true_params(t, p, signals) - p)
+    d = scales[0] * base.d_ext(t, signals)
     return p_true, d

@@ -144,3 +144,32 @@ def test_nested_fold_is_the_fold_bit_for_bit(n, base):
     got = np.asarray(nested_fold(F, n, base)(x0)).ravel()
     assert np.array_equal(got, ref)
     assert nested_fold(F, n, base).sz_w() <= F.fold(n).sz_w()
+
+
+def test_compiled_driver_equals_the_vm_fold_bit_for_bit(loop, sim):
+    """The compiled batch (run_parts driven from C, runs in threads) and the VM's nested fold of the
+    same parts: the same operations in the same order, so every metric to the last bit."""
+    p = RobotParams.paper()
+    params = [p, RobotParams(**{**p.__dict__, "m_1": p.m_1 * 0.9})]
+    scales = np.array([[0.5, 0.5], [8.0, 8.0]])
+    a = sim.run(params_plant=params, scales=scales)
+    b = BatchSimulator(loop, backend="vm").run(params_plant=params, scales=scales)
+    assert all(np.array_equal(a.metrics[k], b.metrics[k], equal_nan=True) for k in METRIC_KEYS)
+    assert np.array_equal(a.diverged_at, b.diverged_at, equal_nan=True)
+
+
+def test_batch_library_serves_every_horizon(loop, sim):
+    """A scenario of another length reuses the batch library (the horizon is a runtime input) and
+    its metrics are the single runs' of that scenario."""
+    import dataclasses
+
+    from casmm.scenario import PaperTrajectory
+
+    short = ClosedLoop(loop.controller, dataclasses.replace(loop.scenario, trajectory=PaperTrajectory(0.5, 1.0, 1.5)))
+    other = BatchSimulator(short, threads=2)
+    assert other.library.path == sim.library.path
+    res = other.run(scales=[[1.0, 1.0], [3.0, 0.0]])
+    for i, scale in enumerate(([1.0, 1.0], [3.0, 0.0])):
+        m = compute_metrics(short.run("compiled", scales=scale))
+        bad = {k: (res.metrics[k][i], m[k]) for k in METRIC_KEYS if not _same(res.metrics[k][i], m[k], k)}
+        assert not bad, f"run {i}: {bad}"

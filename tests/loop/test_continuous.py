@@ -4,6 +4,8 @@ Full 12 s runs take ~1 s each in the VM; they are shared through
 module-scoped fixtures.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -205,18 +207,79 @@ def test_run_arguments_are_checked_before_the_run():
 
 @pytest.mark.codegen
 def test_exact_flags_library_is_bit_identical_to_O1(loops, tmp_path):
-    """ClosedLoop's compiled runs use EXACT_FLAGS (-O3 -march=native, no contraction): the same
-    numbers as an -O1 build of the same horizon, to the last bit (every output, every step)."""
+    """ClosedLoop's compiled runs (the step library driven from C, EXACT_FLAGS: -O3 -march=native, no
+    contraction, no NULL tests of input loads so sin/cos pair into sincos) give the same numbers as
+    casmm 0.4's form, the whole horizon as one mapaccum with the reference computed inside, built
+    at -O1: to the last bit, every output, every step."""
     from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
     from casmm.loop.continuous import _BufferedCall
 
     if not compiler_available():
         pytest.skip("no C compiler: the compiled backend cannot be checked here")
     loop = loops[("robust", 1)]
-    assert loop._buffered.F is not None and "-O3" in EXACT_FLAGS and "-ffp-contract=off" in EXACT_FLAGS
+    assert loop.runner.flags == EXACT_FLAGS and "-ffp-contract=off" in EXACT_FLAGS
     o1 = _BufferedCall(compile_function(loop.horizon_broadcast, flags=("-O1",), cache_dir=tmp_path),
                        loop.scenario.n_steps, loop.scenario.dt)
     inp = loop.inputs(scales=(8.0, 8.0))
     args = (inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
-    (xa, ya), (xb, yb) = loop._buffered(*args), o1(*args)
+    (xa, ya), (xb, yb) = loop.runner(*args), o1(*args)
     assert np.array_equal(xa, xb) and all(np.array_equal(a, b, equal_nan=True) for a, b in zip(ya, yb))
+
+
+@pytest.mark.codegen
+def test_horizon_length_is_a_runtime_input(loops):
+    """One step library serves every horizon: a shorter run is the first rows of the long one, and
+    a scenario of another length (and trajectory timing) loads the same library, compiling nothing."""
+    from casmm.compiled import compiler_available
+    from casmm.scenario import PaperTrajectory
+
+    if not compiler_available():
+        pytest.skip("no C compiler: the compiled backend cannot be checked here")
+    loop = loops[("robust", 2)]
+    inp = loop.inputs()
+    args = (inp["x0"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    X, Y = loop.runner(*args)
+    Xs, Ys = loop.runner(*args, n_steps=1234)
+    assert np.array_equal(Xs, X[:1234]) and all(np.array_equal(a, b[:1234]) for a, b in zip(Ys, Y))
+    short = dataclasses.replace(loop.scenario, trajectory=PaperTrajectory(1.0, 2.0, 3.0))
+    other = ClosedLoop(loop.controller, short, loop.options)
+    assert other.scenario.n_steps == 3000
+    assert other.runner.library == loop.runner.library  # the same file: nothing compiled for it
+    res = other.run("compiled")
+    assert np.array_equal(res.x, other.run("vm").x)
+
+
+def test_reference_table_rows_are_the_reference_at_their_times(loops):
+    """The tabulated reference (what the compiled step reads) is the lazy reference and the
+    disturbance signals at each stage time, bit for bit with the VM's evaluation of the same Function."""
+    from casmm.compiled import compiler_available
+    from casmm.scenario import lazy_trajectory_function
+    from casmm.scenario.disturbances import disturbance_signals
+
+    loop = loops[("model-based", 1)]
+    n = 500
+    if compiler_available():
+        t, R = loop.reference_table(n)
+        vm = np.asarray(loop.reference.map(n)(t[None, :])).T
+        assert np.array_equal(R, vm)
+        assert not R.flags.writeable  # shared by every run and thread of the loop
+    lazy = lazy_trajectory_function(loop.scenario.trajectory, loop.scenario.surface)
+    t_k = 2.5  # the row's first block: every desired signal and sin(w t) at t_k
+    row = np.asarray(loop.reference(t_k)).ravel()
+    head = np.concatenate([np.asarray(v).ravel() for v in lazy(t_k)] + [np.asarray(disturbance_signals(t_k)).ravel()])
+    assert np.array_equal(row[:head.size], head)
+    assert row.size == loop.n_ref > head.size  # then the stage rows at t_k + h/2 and t_k + h
+
+
+@pytest.mark.codegen
+def test_compiled_horizon_function_equals_vm(loops):
+    """horizon_function('compiled') maps the compiled step and reference in CasADi: the VM's numbers."""
+    from casmm.compiled import compiler_available
+
+    if not compiler_available():
+        pytest.skip("no C compiler: the compiled backend cannot be checked here")
+    loop = loops[("robust", 1)]
+    inp = loop.inputs()
+    args = (inp["x0"], inp["t"], inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"])
+    a, b = loop.horizon_function("compiled")(*args), loop.horizon(*args)
+    assert all(np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True) for u, v in zip(a, b))
