@@ -12,13 +12,15 @@ and spec) and writes
 Every number is *simulated*: frequencies over the drawn samples, not bounds. A run *fails* if it
 diverged or one of the spec's ``failure`` thresholds is exceeded (defaults
 :data:`~casmm.sweep.spec.FAILURE_DEFAULTS`); the thresholds are a report setting, so changing them
-needs no rerun. The figures use a plain Agg ``Figure`` (no pyplot, no backend chosen) written
-atomically, as casmm.report.plots does one layer up.
+needs no rerun. The figures are records first (:func:`summary_plot`, :func:`cdf_plot`: every
+curve, point and label as data) and PNGs second, rasterised by :mod:`casmm.sweep._raster` with
+Pillow and written atomically; matplotlib is not imported for a report (it cost 3-4 CPU-s to lay out
+and draw the 36 panels, plus its import, ~40 % of a 500-run sweep). :func:`summary_figure` and
+:func:`cdf_figure` draw the same records with matplotlib, for a notebook.
 """
 
 from __future__ import annotations
 
-import io
 import math
 import re
 from pathlib import Path
@@ -28,11 +30,12 @@ import numpy as np
 from casmm.errors import ConfigError
 from casmm.loop.batch import METRIC_KEYS
 from casmm.store import atomic_write_bytes, atomic_write_text
+from casmm.sweep._raster import Panel, Plot, Series, render_png, to_matplotlib
 from casmm.sweep.spec import SweepSpec, spec_from_dict
 from casmm.sweep.store import read_spec_json, read_table
 
-__all__ = ["write_report", "markdown", "summary_figure", "cdf_figure", "load_columns", "failure_mask", "wilson",
-           "parameter_error", "tip_error", "worst_cases", "CDF_METRICS", "N_WORST"]
+__all__ = ["write_report", "markdown", "summary_figure", "cdf_figure", "summary_plot", "cdf_plot", "load_columns",
+           "failure_mask", "wilson", "parameter_error", "tip_error", "worst_cases", "CDF_METRICS", "N_WORST"]
 
 #: The metrics of the summary figure's CDF panels (all of METRIC_KEYS go to cdf.png).
 CDF_METRICS = ("rmse_x", "rmse_y", "rmse_z", "rmse_f", "tec", "peak_tau", "max_force_err", "heading_range")
@@ -42,6 +45,9 @@ _UNITS = {"rmse_x": "m", "rmse_y": "m", "rmse_z": "m", "rmse_f": "N", "tec": "J"
 
 #: Worst cases listed in the report.
 N_WORST = 10
+
+#: Resolution of the report's PNGs (dots per inch; the summary is 13 x 8.5 in, 1430 x 935 px).
+_DPI = 110.0
 
 
 def load_columns(folder):
@@ -270,102 +276,90 @@ def markdown(cols: dict, spec: SweepSpec, doc: dict, info: dict, folder, figure:
 
 # --------------------------------------------------------------------------------------------- figures
 
-def _figure(nrows, ncols, figsize):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize)
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
+def _frozen(a) -> np.ndarray:
+    """A read-only float copy: a record's arrays cannot change under it (and cost no list of 10,000 floats)."""
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
 
 
-def _save(fig, path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-def _cdf(ax, v, name, thr=None):
+def _cdf_panel(v, name, thr=None) -> Panel:
+    """The empirical CDF of ``v`` (NaN dropped) with the threshold ``thr`` dashed."""
     v = np.sort(v[~np.isnan(v)])
+    series = []
     if v.size:
-        ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", lw=1.2)
+        series.append(Series("step", _frozen(v), _frozen(np.arange(1, v.size + 1) / v.size), width=1.2))
     if thr is not None:
-        ax.axvline(thr, color="C3", ls="--", lw=0.8)
+        series.append(Series("vline", (float(thr),), color="C3", width=0.8))
     # a log axis when the values (and the threshold) span more than a decade: one outlier or a
     # threshold far above the values would otherwise squash the curve against an edge
     hi = max(v[-1] if v.size else 0.0, thr or 0.0)
-    from matplotlib.ticker import MaxNLocator, NullFormatter
-
-    if v.size and v[0] > 0 and hi / v[0] > 10:
-        ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels of a short log axis overlap
-    else:
-        ax.xaxis.set_major_locator(MaxNLocator(4))
-    ax.set_title(f"{name}" + (f" ({_UNITS[name]})" if name in _UNITS else ""), fontsize=8)
-    ax.tick_params(labelsize=7)
-    ax.grid(alpha=0.3)
+    log = bool(v.size and v[0] > 0 and hi / v[0] > 10)
+    return Panel(tuple(series), title=name + (f" ({_UNITS[name]})" if name in _UNITS else ""), xlog=log, x_bins=4)
 
 
-def _fail_plot(ax, x, fail, label):
+def _fail_panel(x, fail, label) -> Panel:
+    """Failure probability with its 95 % interval per equal-count bin of ``x`` (one point for a constant ``x``)."""
     edges = _edges(x)
     if edges is None:
         k, n = int(fail.sum()), fail.size
         a, b = wilson(k, n)
-        ax.errorbar([x[0]], [k / n], yerr=[[max(k / n - a, 0)], [max(b - k / n, 0)]], fmt="o", color="C3")
+        s = Series("errorbar", (float(x[0]),), (k / n,), color="C3", lo=(max(k / n - a, 0),),
+                   hi=(max(b - k / n, 0),), width=1.0, marker=6.0)
     else:
         rows = _bins(x, fail, edges)
-        mid = [(r[0] + r[1]) / 2 for r in rows]
         p = np.array([r[4] for r in rows])
-        lo = np.array([r[5] for r in rows])
-        hi = np.array([r[6] for r in rows])
-        ax.errorbar(mid, p, yerr=[np.fmax(p - lo, 0), np.fmax(hi - p, 0)], fmt="o-", color="C3", ms=3, lw=1)
-    ax.set_xlabel(label, fontsize=7)
-    ax.set_ylabel("P(failure)", fontsize=7)
-    ax.set_ylim(bottom=0.0)  # the top follows the intervals: failure probabilities are often small
-    ax.tick_params(labelsize=7)
-    ax.grid(alpha=0.3)
+        s = Series("errorbar", tuple((r[0] + r[1]) / 2 for r in rows), tuple(p.tolist()), color="C3",
+                   lo=tuple(np.fmax(p - np.array([r[5] for r in rows]), 0).tolist()),
+                   hi=tuple(np.fmax(np.array([r[6] for r in rows]) - p, 0).tolist()), width=1.0, marker=3.0,
+                   line=True)
+    # the y axis starts at 0 and its top follows the intervals: failure probabilities are often small
+    return Panel((s,), xlabel=label, ylabel="P(failure)", y_from_zero=True)
+
+
+def summary_plot(cols: dict, spec: SweepSpec) -> Plot:
+    """The summary figure as a :class:`~casmm.sweep._raster.Plot`: CDFs of :data:`CDF_METRICS`, failure
+    probability vs scale / parameter error / tip error, and the runs in the (parameter error, worst
+    ratio) plane."""
+    ok = np.isnan(cols["diverged_at"])
+    thr = dict(spec.failure)
+    panels = [_cdf_panel(cols[k][ok], k, thr.get(k)) for k in CDF_METRICS]
+    fail = failure_mask(cols, spec)
+    perr = parameter_error(cols)
+    panels += [_fail_panel(_scale(cols, spec), fail, "disturbance scale"),
+               _fail_panel(perr, fail, "largest |relative parameter error|"),
+               _fail_panel(tip_error(cols), fail, "|initial tip offset| (m)")]
+    sev = np.minimum(_severity(cols, spec), 1e3)
+    panels.append(Panel((Series("points", _frozen(perr[~fail]), _frozen(sev[~fail]), size=3.0, alpha=0.5,
+                                label="ok"),
+                         Series("points", _frozen(perr[fail]), _frozen(sev[fail]), size=6.0, color="C3",
+                                label="failed"),
+                         Series("hline", (), (1.0,), color="C3", width=0.8)),
+                        xlabel="largest |relative parameter error|", ylabel="worst metric / threshold", ylog=True,
+                        legend=True))
+    return Plot(3, 4, tuple(panels), size=(13.0, 8.5), dpi=_DPI,
+                title=f"sweep {spec.name}: {len(cols['index'])} simulated runs, {int(fail.sum())} failed")
+
+
+def cdf_plot(cols: dict, spec: SweepSpec) -> Plot:
+    """The CDF figure as a :class:`~casmm.sweep._raster.Plot`: every metric of :data:`METRIC_KEYS`."""
+    ncols = 6
+    nrows = math.ceil(len(METRIC_KEYS) / ncols)
+    ok = np.isnan(cols["diverged_at"])
+    thr = dict(spec.failure)
+    return Plot(nrows, ncols, tuple(_cdf_panel(cols[k][ok], k, thr.get(k)) for k in METRIC_KEYS),
+                size=(16.0, 2.4 * nrows), dpi=_DPI)
 
 
 def summary_figure(cols: dict, spec: SweepSpec):
-    """CDFs of :data:`CDF_METRICS`, failure probability vs scale / parameter error / tip error, and the
-    runs in the (parameter error, worst ratio) plane."""
-    fig, ax = _figure(3, 4, (13, 8.5))
-    ok = np.isnan(cols["diverged_at"])
-    thr = dict(spec.failure)
-    for a, k in zip(ax.ravel()[:8], CDF_METRICS):
-        _cdf(a, cols[k][ok], k, thr.get(k))
-    fail = failure_mask(cols, spec)
-    _fail_plot(ax[2, 0], _scale(cols, spec), fail, "disturbance scale")
-    _fail_plot(ax[2, 1], parameter_error(cols), fail, "largest |relative parameter error|")
-    _fail_plot(ax[2, 2], tip_error(cols), fail, "|initial tip offset| (m)")
-    sev = np.minimum(_severity(cols, spec), 1e3)
-    a = ax[2, 3]
-    a.scatter(parameter_error(cols)[~fail], sev[~fail], s=3, alpha=0.5, label="ok")
-    a.scatter(parameter_error(cols)[fail], sev[fail], s=6, color="C3", label="failed")
-    a.axhline(1.0, color="C3", ls="--", lw=0.8)
-    a.set_yscale("log")
-    a.set_xlabel("largest |relative parameter error|", fontsize=7)
-    a.set_ylabel("worst metric / threshold", fontsize=7)
-    a.tick_params(labelsize=7)
-    a.legend(fontsize=7)
-    fig.suptitle(f"sweep {spec.name}: {len(cols['index'])} simulated runs, {int(fail.sum())} failed", fontsize=10)
-    fig.tight_layout()
-    return fig
+    """:func:`summary_plot` as a :class:`matplotlib.figure.Figure` (for a notebook; the report's PNG does not
+    use matplotlib)."""
+    return to_matplotlib(summary_plot(cols, spec))
 
 
 def cdf_figure(cols: dict, spec: SweepSpec):
-    """The empirical CDF of every metric of :data:`METRIC_KEYS` (runs that did not diverge)."""
-    ncols = 6
-    nrows = math.ceil(len(METRIC_KEYS) / ncols)
-    fig, ax = _figure(nrows, ncols, (16, 2.4 * nrows))
-    ok = np.isnan(cols["diverged_at"])
-    thr = dict(spec.failure)
-    for a, k in zip(ax.ravel(), METRIC_KEYS):
-        _cdf(a, cols[k][ok], k, thr.get(k))
-    for a in ax.ravel()[len(METRIC_KEYS):]:
-        a.set_visible(False)
-    fig.tight_layout()
-    return fig
+    """:func:`cdf_plot` as a :class:`matplotlib.figure.Figure` (for a notebook)."""
+    return to_matplotlib(cdf_plot(cols, spec))
 
 
 def write_report(folder, report_to=None, summary: dict | None = None, figures: bool = True,
@@ -391,8 +385,8 @@ def write_report(folder, report_to=None, summary: dict | None = None, figures: b
     paths = {"report": atomic_write_text(folder / "report.md", markdown(cols, spec, doc, info, folder,
                                                                        "sweep.png", summary))}
     if figures:
-        paths["figure"] = _save(summary_figure(cols, spec), folder / "sweep.png")
-        paths["cdf"] = _save(cdf_figure(cols, spec), folder / "cdf.png")
+        paths["figure"] = atomic_write_bytes(folder / "sweep.png", render_png(summary_plot(cols, spec)))
+        paths["cdf"] = atomic_write_bytes(folder / "cdf.png", render_png(cdf_plot(cols, spec)))
     if report_to is not None:
         if not (isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", name)):
             raise ConfigError(f"report name: expected letters, digits, '-' or '_' (e.g. sweep_full), got {name!r}")
