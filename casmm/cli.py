@@ -25,7 +25,6 @@ import argparse
 import contextlib
 import logging
 import os
-import signal
 import sys
 
 from casmm.commands import (
@@ -234,6 +233,8 @@ class _InterruptRecorder:
     published after it, and the command exits 130)."""
 
     def __enter__(self):
+        import signal   # here: its enums cost ~10 ms to build, which --version and --help need not pay
+
         from casmm._documents import mark_interrupted
 
         mark_interrupted(False)
@@ -246,6 +247,8 @@ class _InterruptRecorder:
         return self
 
     def __exit__(self, *exc):
+        import signal
+
         from casmm._documents import mark_interrupted
 
         if self.previous is not None:

@@ -8,6 +8,7 @@ import pytest
 
 from casmm import __version__
 from casmm.cli import main
+from casmm.compiled import compiler_available
 from casmm.control.gains import Gains
 from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
@@ -25,7 +26,9 @@ def test_simulate_json_has_the_contract_keys(capsys):
     assert (data.pop("schema"), data.pop("casmm_version")) == ("casmm-simulate-1", __version__)
     run = data.pop("run")     # what produced the numbers (docs/cli.md, "JSON")
     assert list(data) == list(METRIC_KEYS) + list(SELF_MOTION_KEYS)   # today's keys in their order, then the new
-    assert run["design"]["name"] == "paper" and run["scenario"]["name"] == "paper-1" and run["backend"] == "vm"
+    # the default --backend auto: compiled where a compiler is found (tests/commands/test_lazy_imports.py: the VM else)
+    backend = "compiled" if compiler_available() else "vm"
+    assert run["design"]["name"] == "paper" and run["scenario"]["name"] == "paper-1" and run["backend"] == backend
     assert run["gains"] == Gains.paper().to_dict() and run["n_steps"] == 12000 and run["loop"] == "continuous"
     assert data["max_force_err"] < 0.017
     # the paper's plant (14) has no null space: the joint rates never leave the row space of J_jt (round-off)

@@ -145,7 +145,7 @@ def _constant_doc(module, name: str, seen=None) -> tuple[str, str]:
     doc = _assign_doc(tree.body, name, path)
     if doc is not None:
         return module.__name__, doc
-    for node in tree.body:
+    for node in ast.walk(tree):   # breadth first: a top-level import, else one in a function (casmm's lazy face)
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             for alias in node.names:
                 if (alias.asname or alias.name) == name and node.module.startswith("casmm"):

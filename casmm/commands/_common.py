@@ -11,7 +11,6 @@ The option types (:func:`real`, :func:`whole`, :func:`path_arg`, :func:`gains_sp
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -26,6 +25,8 @@ __all__ = [
     "EXIT_NUMERICAL",
     "EXIT_OK",
     "MAX_PATH_COMPONENT",
+    "NULL_SPACE_DEFAULTS",
+    "PAPER_CONDITION_NAMES",
     "UNITS",
     "add_condition_option",
     "add_design_option",
@@ -35,6 +36,7 @@ __all__ = [
     "gains_lines",
     "add_gains_option",
     "add_null_space_option",
+    "check_preset_condition",
     "gains_from_option",
     "gains_spec",
     "json_document",
@@ -68,6 +70,16 @@ MAX_PATH_COMPONENT = 255
 
 #: ``--condition`` values: 1 = 0.5x, 2 = 8x the Section 4 disturbance, 0 = none.
 CONDITION_CHOICES = ("0", "1", "2")
+
+#: The defaults of :class:`casmm.control.gains.NullSpaceGains` that ``--k-ns``/``--k-psi`` show in their
+#: help, written out so that building the parser does not import casmm.control (CasADi, NumPy: issue 28,
+#: ``casmm --help`` <= 0.1 s); tests/commands/test_lazy_imports.py checks they are the record's defaults.
+NULL_SPACE_DEFAULTS = {"k_ns": 5.0, "k_psi": 2.0}
+
+#: The condition names of the paper preset (``casmm.design.Design.paper().conditions``), written out so
+#: that a ``--condition`` the preset lacks is refused before CasADi is imported (issue 28: argument errors
+#: <= 0.1 s); tests/commands/test_lazy_imports.py checks they are the preset's, and the message the design's.
+PAPER_CONDITION_NAMES = ("paper-1", "paper-2")
 
 
 def out_dir(path: str, option: str = "--out") -> Path:
@@ -144,6 +156,8 @@ def json_document(obj: dict, schema: str) -> dict:
 
 def print_json(obj: dict, schema: str, indent: int | None = None) -> None:
     """Print :func:`json_document` of ``obj`` as strict JSON (``allow_nan=False``) on stdout."""
+    import json   # here: the parser (--version, --help) needs no JSON
+
     print(json.dumps(json_document(obj, schema), indent=indent, allow_nan=False))
 
 
@@ -378,6 +392,39 @@ def gains_from_option(spec: str | None, controller: str = "robust"):
     return gains, {"source": spec, **prov}
 
 
+def check_preset_condition(args) -> None:
+    """Refuse early a ``--condition`` the paper preset does not have, when the run uses the preset.
+
+    The same one line :func:`scenario_for_condition` gives later (:meth:`casmm.design.Design.condition`'s
+    rule), but before the gains, the design and CasADi are loaded, so ``casmm simulate --condition x``
+    answers at once. With a ``--design`` file nothing is checked here (its conditions are in the file),
+    nor a value this check cannot read as the design would: the design's reader decides those.
+
+    Raises
+    ------
+    CliError
+        ``--condition`` is neither ``0``/``nominal``, nor ``1..2``, nor a name of :data:`PAPER_CONDITION_NAMES`.
+    """
+    if getattr(args, "design", None) not in (None, "paper"):
+        return
+    condition = args.condition
+    text = str(condition).strip()
+    names = PAPER_CONDITION_NAMES
+    if text in ("0", "nominal") or text in names:
+        return
+    if text.isdigit():
+        try:
+            i = int(text)
+        except ValueError:   # a Unicode digit int() does not read: the design's reader says what it says
+            return
+        if 1 <= i <= len(names):
+            return
+        msg = f"{i} is not one of the design's conditions 1..{len(names)} ({', '.join(names)}) or 0 (none)"
+    else:
+        msg = f"expected 0, 1..{len(names)} or a name of {list(names)}, got {condition!r}"
+    raise CliError(f"--condition {condition}: {msg}")
+
+
 def scenario_for_condition(condition: str, design=None):
     """The scenario of a ``--condition`` value on ``design`` (default the paper preset): ``"0"`` undisturbed,
     else the design's condition by number or name (:meth:`casmm.design.Design.scenario`); for the
@@ -482,10 +529,8 @@ def add_null_space_option(p, file_option: str = "--gains") -> None:
     file_option : str
         The option naming the gains file whose ``"null_space"`` section is the default (named in the help).
     """
-    from casmm.control.gains import NullSpaceGains
     from casmm.modes import NULL_SPACE_MODES
 
-    d = NullSpaceGains()
     p.add_argument("--null-space", default=None, choices=list(NULL_SPACE_MODES),
                    help="null-space (self-motion) term added to the task-space law (docs/control.md, 'Null "
                         "space'): off = the paper's law; damp = damp the joint motion the task does not see; "
@@ -493,9 +538,10 @@ def add_null_space_option(p, file_option: str = "--gains") -> None:
                         f"Default: the mode of the {file_option} file's \"null_space\" section, else off; "
                         "given explicitly, this option wins over the file")
     p.add_argument("--k-ns", type=real(0), default=None, metavar="1/S",
-                   help=f"null-space damping rate (default: the gains file's, else {d.k_ns:g})")
+                   help=f"null-space damping rate (default: the gains file's, else {NULL_SPACE_DEFAULTS['k_ns']:g})")
     p.add_argument("--k-psi", type=real(0, low_open=False), default=None, metavar="NM/RAD",
-                   help=f"heading stiffness of --null-space heading (default: the gains file's, else {d.k_psi:g})")
+                   help=f"heading stiffness of --null-space heading (default: the gains file's, else "
+                        f"{NULL_SPACE_DEFAULTS['k_psi']:g})")
 
 
 def _file_null_space(spec: str | None):

@@ -10,6 +10,7 @@ from casmm.commands._common import (
     add_condition_option,
     add_gains_option,
     add_null_space_option,
+    check_preset_condition,
     gains_from_option,
     print_metrics,
     real,
@@ -168,6 +169,7 @@ def cascade_from_options(args, base=None):
 
 
 def _run(args) -> int:
+    check_preset_condition(args)   # before anything heavy is imported: an argument error answers at once
     if args.design is not None:
         return _run_design(args)
     if args.force_measurement is None:

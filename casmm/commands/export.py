@@ -10,6 +10,7 @@ from casmm.commands._common import (
     add_design_option,
     add_gains_option,
     add_null_space_option,
+    check_preset_condition,
     design_from_options,
     gains_from_option,
     null_space_from_options,
@@ -87,6 +88,7 @@ def add_parser(sub) -> None:
 def _run(args) -> int:
     import sys
 
+    check_preset_condition(args)   # before anything heavy is imported: an argument error answers at once
     from casmm.export import export
 
     gains, gprov = gains_from_option(args.gains, args.controller)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import sys
 
 from casmm.commands._common import out_dir, path_arg, print_json
@@ -28,6 +27,8 @@ def log_and_progress(fn, command: str, quiet: bool, as_json: bool) -> dict:
     ``progress`` is passed (as None) only if ``fn`` takes it: the progress lines are records of
     ``fn``'s module logger, which :func:`casmm.cli.command_logging` prints (``--quiet`` raises its level).
     """
+    import inspect   # here, not at the top: `casmm --help` builds every parser and must stay light (issue 28)
+
     def say(msg):
         print(msg, file=sys.stderr if as_json else sys.stdout, flush=True)
 

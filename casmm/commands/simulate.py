@@ -11,6 +11,7 @@ from casmm.commands._common import (
     print_json,
     add_gains_option,
     add_null_space_option,
+    check_preset_condition,
     gains_from_option,
     print_metrics,
     scenario_for_condition,
@@ -22,6 +23,10 @@ from casmm.modes import BACKENDS, CONTROLLER_NAMES, FORCE_MEASUREMENTS, PLANTS
 
 #: Contact models of the continuous loop (casmm.loop.ClosedLoop has no compliant wall).
 SIM_CONTACTS = ("scheduled", "unilateral")
+
+#: ``--backend`` choices: ``auto`` (the default: :func:`resolve_backend`), then the words of
+#: :data:`casmm.modes.BACKENDS`.
+BACKEND_CHOICES = ("auto", *BACKENDS)
 
 
 def add_parser(sub) -> None:
@@ -51,8 +56,10 @@ def add_parser(sub) -> None:
                         "(robust) or docs/control.md defaults (model-based)")
     add_null_space_option(p)
     p.add_argument("--substeps", type=whole(1, 100), default=1, help="RK4 sub-steps per 1 ms step (default 1, at most 100)")
-    p.add_argument("--backend", default="vm", choices=list(BACKENDS),
-                   help="vm: CasADi virtual machine; compiled: generated C (needs a C compiler)")
+    p.add_argument("--backend", default="auto", choices=list(BACKEND_CHOICES),
+                   help="auto (default): compiled when a C compiler is found ($CC, else cc, gcc or clang), else vm "
+                        "with a note on stderr; vm: CasADi virtual machine; compiled: generated C (needs a C "
+                        "compiler)")
     p.add_argument("--surface", default=None, choices=["plane", "tilted", "cylinder"],
                    help="override the design's wall: plane = the paper's x = 2; tilted / cylinder = the model's "
                         "tilted plane and cylinder with the task fitted onto them (casmm.scenario.sets)")
@@ -73,6 +80,7 @@ def _run(args) -> int:
         return _replay(args)
     import sys
 
+    check_preset_condition(args)   # before anything heavy is imported: an argument error answers at once
     from casmm.control import make_controller
     from casmm.loop import METRIC_KEYS, SELF_MOTION_KEYS
 
@@ -91,26 +99,80 @@ def _run(args) -> int:
 
         controller = with_null_space(controller, design.null_space, design.null_space_gains)
     loop_kind, run = run_design(design, controller, scenario, args, notes)
+    backend = resolve_backend(args.backend)
     try:
-        res = run()
+        res, backend = _run_on(run, backend, args.backend)
     except FloatingPointError as exc:  # NumPy's as well as casmm's: exit status 3 (casmm.cli.EXIT_CODES)
         raise exc if isinstance(exc, DivergenceError) else DivergenceError(str(exc)) from None
     metrics = res.metrics()
     keys = list(METRIC_KEYS) + list(SELF_MOTION_KEYS)
     record = design_provenance(design, notes, gains=controller.gains.to_dict(), controller=controller.name,
-                               scenario=scenario.to_dict(), loop=loop_kind, backend=args.backend,
+                               scenario=scenario.to_dict(), loop=loop_kind, backend=backend,
                                plant=args.plant, n_steps=scenario.n_steps, horizon_s=scenario.n_steps * scenario.dt,
                                limits_applied=loop_kind == "sampled" and design.limits is not None)
     if args.json:
         print_json({**{k: metrics[k] for k in keys}, "run": record}, "casmm-simulate-1")
         return 0
     print(design.summary())
-    print(f"{loop_kind} loop, {args.plant} plant, backend {args.backend}, scenario {scenario.name}, "
+    print(f"{loop_kind} loop, {args.plant} plant, backend {backend}, scenario {scenario.name}, "
           f"{scenario.n_steps} samples = {scenario.n_steps * scenario.dt:g} s")
     for n in notes:
         print(f"note: {n}")
     print_metrics(metrics, keys, False)
     return 0
+
+
+def _note(message: str) -> None:
+    import sys
+
+    print(f"casmm simulate: note: {message}", file=sys.stderr, flush=True)
+
+
+def resolve_backend(choice: str, note=_note) -> str:
+    """The backend ``--backend choice`` runs on: ``vm`` and ``compiled`` as given; ``auto`` is ``compiled``
+    when :func:`casmm.compiled.compiler_available`, else ``vm`` with a one-line note (``note``, default
+    stderr) naming the compilers looked for.
+
+    Parameters
+    ----------
+    choice : str
+        ``"auto"`` or a word of :data:`casmm.modes.BACKENDS`.
+    note : callable
+        Called with the note's text (without ``note: ``) when ``auto`` falls back to the VM.
+
+    Returns
+    -------
+    str
+        ``"vm"`` or ``"compiled"``.
+    """
+    if choice != "auto":
+        return choice
+    import os
+
+    from casmm.compiled import DEFAULT_COMPILERS, compiler_available
+
+    if compiler_available():
+        return "compiled"
+    cc = os.environ.get("CC", "").strip()   # casmm.compiled's rule: $CC, when set, is the only one tried
+    looked = f"$CC={cc!r}" if cc else ", ".join(("$CC", *DEFAULT_COMPILERS))
+    note(f"no C compiler found ({looked}): using the CasADi VM")
+    return "vm"
+
+
+def _run_on(run, backend: str, choice: str):
+    """``(run(backend), backend)``; with ``--backend auto``, a compile that fails is said in a note and the
+    run is made on the VM, ``(run("vm"), "vm")`` (what ``auto`` promises: compiled where it can be, the VM
+    otherwise, said so)."""
+    from casmm.errors import CompileError
+
+    try:
+        return run(backend), backend
+    except CompileError as exc:
+        if choice != "auto" or backend != "compiled":
+            raise
+        text = str(exc).strip()
+        _note(f"compiling failed ({text.splitlines()[0] if text else 'CompileError'}): using the CasADi VM")
+        return run("vm"), "vm"
 
 
 def apply_overrides(design, args):
@@ -138,8 +200,9 @@ def apply_overrides(design, args):
 
 
 def run_design(design, controller, scenario, args, notes):
-    """``(loop kind, run())``: the loop the design and ``--loop`` select (module docstring of
-    :mod:`casmm.design.design`, "Which loop models what") and a call that runs it."""
+    """``(loop kind, run(backend))``: the loop the design and ``--loop`` select (module docstring of
+    :mod:`casmm.design.design`, "Which loop models what") and a call that runs it on ``backend``
+    (``"vm"`` or ``"compiled"``: :func:`resolve_backend` of ``--backend``)."""
     from casmm.errors import CliError, ConfigError
     from casmm.loop import ClosedLoop
 
@@ -165,7 +228,7 @@ def run_design(design, controller, scenario, args, notes):
             notes.append("limits not applied: the continuous loop has ideal actuators (the design's limits "
                          "act in --loop sampled, casmm engine and casmm export)")
         loop = ClosedLoop(controller, scenario, opts, params=design.robot)
-        return kind, lambda: loop.run(args.backend)
+        return kind, lambda backend: loop.run(backend)
     if args.force_measurement is not None:
         raise CliError("--force-measurement: does not apply to --loop sampled (the design's [sensor] sets it)")
     if args.contact != "scheduled":
@@ -174,7 +237,7 @@ def run_design(design, controller, scenario, args, notes):
         loop = design.sampled_loop(controller, scenario, plant=args.plant, substeps=args.substeps)
     except ConfigError as exc:
         raise CliError(f"--loop sampled: {str(exc).splitlines()[0]}") from None
-    return kind, lambda: loop.run(args.backend, **design.sampled_run_kwargs())
+    return kind, lambda backend: loop.run(backend, **design.sampled_run_kwargs())
 
 
 def _replay(args) -> int:

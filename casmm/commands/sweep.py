@@ -14,12 +14,18 @@ from casmm.commands._common import (
     whole,
 )
 
+#: Names of casmm.sweep.spec's PRESETS, casmm.sweep.executors' EXECUTORS and its DASK_CONNECT_TIMEOUT_S,
+#: written out so that building the parser does not import casmm.sweep (CasADi, NumPy, the loop: issue 28,
+#: ``casmm --help`` <= 0.1 s); tests/commands/test_lazy_imports.py checks they equal the sources.
+PRESET_NAMES = ("robustness-c2", "scale-ramp")
+#: See :data:`PRESET_NAMES`.
+EXECUTOR_NAMES = ("local", "process", "dask")
+#: See :data:`PRESET_NAMES`: the default of ``--connect-timeout`` (seconds), shown in its help.
+DASK_CONNECT_TIMEOUT_S = 10.0
+
 
 def add_parser(sub) -> None:
     """Register ``casmm sweep`` on the sub-command parsers ``sub``."""
-    from casmm.sweep.executors import DASK_CONNECT_TIMEOUT_S, EXECUTORS
-    from casmm.sweep.spec import PRESETS
-
     def seconds(text):
         import argparse
         import math
@@ -39,9 +45,9 @@ def add_parser(sub) -> None:
                     "report (report.md, sweep.png, cdf.png). A killed sweep resumes where it stopped: rerun the "
                     "same command. docs/sweep.md")
     p.add_argument("spec", metavar="SPEC", type=path_arg("a sweep spec file or preset name"),
-                   help=f"a .toml or .json spec file, or a preset: {', '.join(PRESETS)}")
+                   help=f"a .toml or .json spec file, or a preset: {', '.join(PRESET_NAMES)}")
     p.add_argument("--out", required=True, type=path_arg("an output folder"), help="the sweep folder (the store)")
-    p.add_argument("--executor", default="local", choices=list(EXECUTORS),
+    p.add_argument("--executor", default="local", choices=list(EXECUTOR_NAMES),
                    help="local: chunks in this process, the runs of a chunk on --workers threads (default); "
                         "process: a pool of --workers processes; dask: a dask.distributed cluster (--address, "
                         "else a LocalCluster of --workers processes)")
