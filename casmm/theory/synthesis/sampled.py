@@ -46,7 +46,7 @@ from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
 from casmm.control.gains import Gains, gain_vector
 from casmm.control.robust import RobustController
 from casmm.errors import ConfigError
-from casmm.loop.adjoint import horizon_adjoint, interleave_seeds
+from casmm.loop.adjoint import active_rows, horizon_adjoint, interleave_seeds
 from casmm.loop.sampled import ActuatorLimits, SampledLoop
 from casmm.loop.signals import LOOP_OUTPUTS, offsets
 from casmm.params import RobotParams
@@ -237,7 +237,8 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
 
     The gradients are the loop's discrete adjoint (:func:`casmm.loop.adjoint.horizon_adjoint`), not
     CasADi's reverse mode through the horizon's nested mapaccum: the same derivative (equal to
-    round-off, tests/theory/test_synthesis_sampled.py) at ~3.5 instead of ~12 times a value's cost.
+    round-off, tests/theory/test_synthesis_sampled.py) at ~2.8 (~3.9 with ``dspeak``) instead of ~12
+    times a value's CPU time (one 12 s scenario, compiled; :mod:`casmm.loop.adjoint`).
     """
     if not (loop.force_noise and loop.filter_input):
         raise ConfigError("loop: the sampled objective needs SampledLoop(force_noise=True, filter_input=True)")
@@ -260,26 +261,39 @@ def sampled_objective(loop: SampledLoop, weights: dict | None = None, n_steps: i
     # The gradient by the loop's discrete adjoint (casmm.loop.adjoint): the terms as a Function of the
     # horizon's outputs give the per-sample seeds, one backward sweep carries J's and speak's at once.
     outs = [res[1]] + ([tau_cmd] if tau_cmd is not None else [])
-    syms = [ca.MX.sym(n, o.sparsity()) for n, o in zip(("y", "tau_cmd"), outs)]
-    Js, mvs, sps = _objective_terms(loop, syms[0], syms[1] if len(syms) > 1 else None, ref, w, N, smooth,
+    onames = ["y", "tau_cmd"][:len(outs)]
+    # The terms see only the rows they read (16 of y's 38) and the sweep seeds only those the state
+    # reaches (12): a third of the seed memory, which keeps the compiled gradient's work vector under
+    # glibc's mmap threshold (casmm.loop.adjoint's docstring has the measurement).
+    full = [ca.MX.sym(n, o.sparsity()) for n, o in zip(onames, outs)]
+    read = [_objective_terms(loop, full[0], full[1] if len(full) > 1 else None, ref, w, N, smooth, temperature,
+                             spec)[k] for k in ((0, 2) if peak_gradient else (0,))]
+    read_rows = [sorted({c % o.size1() for e in read for c in ca.jacobian_sparsity(e, v).get_col()})
+                 for o, v in zip(outs, full)]
+    syms = [ca.MX.sym(n, len(rr), N) for n, rr in zip(onames, read_rows)]
+    emb = [ca.mtimes(ca.DM(ca.Sparsity.triplet(o.size1(), len(rr), rr, list(range(len(rr)))), 1.0), v)
+           for o, rr, v in zip(outs, read_rows, syms)]
+    Js, mvs, sps = _objective_terms(loop, emb[0], emb[1] if len(emb) > 1 else None, ref, w, N, smooth,
                                     temperature, spec)
-    peak_bars = [ca.gradient(sps, v) for v in syms] if peak_gradient else []
+    reach = {n: set(active_rows(loop.step, n, ("g", "beta"))) for n in onames}
+    rows = {n: [r for r in rr if r in reach[n]] for n, rr in zip(onames, read_rows)}
+    sel = [[rr.index(r) for r in rows[n]] for n, rr in zip(onames, read_rows)]
+    objs = [Js] + ([sps] if peak_gradient else [])
     terms = ca.Function("sampled_objective_terms", syms + [ref],
-                        [Js, mvs, sps] + [ca.gradient(Js, v) for v in syms] + peak_bars)
-    J, mv, speak, *bars = terms(*outs, ref)
-    n_dir = 2 if peak_gradient else 1
-    seeds = [interleave_seeds(*((bars[i], bars[len(syms) + i]) if peak_gradient else (bars[i],)))
-             for i in range(len(syms))]
-    states = ca.horzcat(x0, res[0][:, :N - 1])
+                        [Js, mvs, sps] + [ca.gradient(e, v)[ix, :] for e in objs for v, ix in zip(syms, sel)])
+    J, mv, speak, *bars = terms(*[o[rr, :] for o, rr in zip(outs, read_rows)], ref)
+    n_dir = len(objs)
+    seeds = [interleave_seeds(*[bars[d * len(syms) + i] for d in range(n_dir)]) for i in range(len(syms))]
     back = horizon_adjoint(loop.step, N, ("g", "beta"), n_dir=n_dir,
-                           constant=("dt", "g", "p_ctrl", "p_plant", "scales", "wall", "beta"))
-    out = back(states, t, loop.dt, g, inp["p_ctrl"], pp, sc, wall, noise, beta, *seeds)
-    # per-step adjoints alternate J's and speak's columns; theta enters through g = exp(.) and beta
+                           constant=("dt", "g", "p_ctrl", "p_plant", "scales", "wall", "beta"), rows=rows)
+    out = back(x0, res[0], t, loop.dt, g, inp["p_ctrl"], pp, sc, wall, noise, beta, *seeds)
+    # the sweep sums the constant inputs' adjoints: columns are J's and speak's; theta enters through
+    # g = exp(.) and beta
     adj = ca.vertcat(out[1], out[2])
-    dJ = ca.jtimes(ca.vertcat(g, beta), th, ca.sum2(adj[:, 0::n_dir]), True)
+    dJ = ca.jtimes(ca.vertcat(g, beta), th, adj[:, 0], True)
     if not peak_gradient:
         return ca.Function("sampled_objective_j", ins, [J, dJ, mv, speak], names, ["J", "dJ", "metrics", "speak"])
-    dsp = ca.jtimes(ca.vertcat(g, beta), th, ca.sum2(adj[:, 1::2]), True)
+    dsp = ca.jtimes(ca.vertcat(g, beta), th, adj[:, 1], True)
     return ca.Function("sampled_objective", ins, [J, dJ, mv, speak, dsp], names,
                        ["J", "dJ", "metrics", "speak", "dspeak"])
 
