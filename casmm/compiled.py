@@ -123,9 +123,13 @@ logger = logging.getLogger(__name__)
 #: host's vector instructions (-march=native; such libraries are keyed on the CPU below), no fused
 #: multiply-adds (-ffp-contract=off) and no fast-math, so results are bit-identical to -O1
 #: (tested on the paper's closed loop); -fno-semantic-interposition lets gcc inline and call the
-#: library's exported functions directly under -fPIC. The simulator's compiled runs and
+#: library's exported functions directly under -fPIC; -fno-math-errno and -fno-trapping-math
+#: change no value (errno and FP traps are not used: sqrt becomes one instruction, a division may
+#: be computed before the branch that needs it) and took the batched run from 0.79 to 0.77 of casmm
+#: 0.4's CPU per run (interleaved, this machine). The simulator's compiled runs and
 #: BatchSimulator use them (docs/simulation.md, "Batched runs and speed").
-EXACT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition")
+EXACT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
+                                 "-fno-semantic-interposition")
 
 #: Compilers tried, in order, when neither ``compiler=`` nor ``$CC`` is given.
 DEFAULT_COMPILERS = ("cc", "gcc", "clang")

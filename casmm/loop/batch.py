@@ -50,7 +50,7 @@ from casmm.loop.signals import OUTPUTS
 from casmm.params import PARAM_NAMES, RobotParams
 from casmm.steplib import StepLibrary, compile_step_library
 
-__all__ = ["BatchSimulator", "BatchResult", "METRIC_KEYS", "DEFAULT_FLAGS", "FAST_FLAGS", "batch_run_function", "run_parts"]
+__all__ = ["BatchSimulator", "BatchResult", "METRIC_KEYS", "DEFAULT_FLAGS", "FAST_FLAGS", "batch_run_function", "run_parts", "legacy_batch_function"]
 
 #: Metrics :class:`BatchResult` holds per run, named and defined as in
 #: :func:`casmm.loop.metrics.compute_metrics` (equal to round-off).
@@ -241,6 +241,19 @@ def batch_run_function(loop: ClosedLoop) -> ca.Function:
     out = horizon(ca.vertcat(_acc_init(loop, x0), g0, pc0, pp0, sc0))
     return ca.Function("casmm_run", [x0, g0, pc0, pp0, sc0], final(out[0:n_acc]),
                        ["x0", "g", "p_ctrl", "p_plant", "scales"], ["metrics", "diverged_at"])
+
+
+def legacy_batch_function(loop: ClosedLoop, flags: tuple[str, ...] = EXACT_FLAGS) -> ca.Function:
+    """casmm 0.4's compiled batch run: :func:`batch_run_function` (horizon and reference baked in) as C.
+
+    The baseline ``casmm bench`` divides the batch's CPU per run by (map it with
+    ``.map(n, "thread", threads)``); the same numbers as :meth:`BatchSimulator.run`, bit for bit.
+    :class:`BatchSimulator` does not use it.
+    """
+    from casmm.compiled import compile_keyed
+
+    key = "casmm_run-legacy-1\0" + "\0".join(function_key(f) for f in run_parts(loop)) + f"\0{loop.scenario.n_steps}"
+    return compile_keyed(key, lambda: batch_run_function(loop), name="casmm_run", flags=flags)
 
 
 @dataclass(frozen=True)
