@@ -52,6 +52,8 @@ def test_controller_function_is_the_one_closed_loop_integrates(name, rng):
     The stage solves the force loop with its plant; feeding the engine Function the stage's own
     lambda_h and the plant's measured (q, nu) must give the stage's torque to round-off.
     """
+    from casmm.scenario.disturbances import disturbance_signals
+
     ctrl = make_controller(name)
     sc = Scenario.paper(1)
     loop = ClosedLoop(ctrl, sc, SimOptions(plant="task"))
@@ -64,7 +66,9 @@ def test_controller_function_is_the_one_closed_loop_integrates(name, rng):
         xc = rng.uniform(-0.05, 0.05, ctrl.n_xc)
         x = np.r_[xp, xc, 0.0, contact]
         r = dict(zip(DESIRED_OUTPUTS, ref_fn(t)))
-        ref = np.concatenate([r[k].full().ravel() for k in ("u_d", "udot_d", "uddot_d", "lambda_d")])
+        # the stage's reference row: REF_KEYS, then the disturbance's sin(w t) (tabulated with it)
+        ref = np.concatenate([r[k].full().ravel() for k in ("u_d", "udot_d", "uddot_d", "lambda_d")]
+                             + [np.asarray(disturbance_signals(t)).ravel()])
         xdot, lam, tau = loop.stage(x, t, ref, inp["g"], inp["p_ctrl"], inp["p_plant"], inp["scales"], contact)
         q_m, nu_m = (ca.evalf(v).full().ravel() for v in loop.plant.measure(xp, inp["p_plant"]))
         tau_e, xcd_e = F(t, q_m, nu_m, xc, lam, contact, inp["g"], inp["p_ctrl"])
