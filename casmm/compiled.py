@@ -114,7 +114,7 @@ import casadi as ca
 from casmm.errors import CompileError
 from casmm.store import cache_dir
 
-__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "compile_keyed_library", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "compile_keyed_library", "without_input_tests", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
 
 logger = logging.getLogger(__name__)

@@ -271,7 +271,7 @@ def test_reproduce_and_bench_probe_and_write_safely(tmp_path, victim, capsys, mo
         atomic_write_text(Path(out) / name, "| a |\n")
         return {"backend": "vm", "metrics": {}, "wall_s": 0.0}
 
-    def fake_bench(out_dir, repeats=5, log=print):
+    def fake_bench(out_dir, repeats=5, log=print, **options):
         return atomic_write_text(Path(out_dir) / name, "| a |\n")
 
     monkeypatch.setattr(repro_mod, "reproduce", fake_reproduce)
@@ -556,7 +556,6 @@ SANCTIONED = {
     "casmm/design/io.py": "O_CREAT|O_EXCL temporary (fails on a link) + rename; a linked target refused first",
     "casmm/export/codegen.py": "inside the export's new private temporary folder, renamed into place",
     "casmm/report/plots.py": "savefig into a BytesIO, then atomic_write_bytes",
-    "casmm/sweep/report.py": "savefig into a BytesIO, then atomic_write_bytes",
     "casmm/sweep/store.py": ".lock opened O_NOFOLLOW; Parquet written into a BytesIO, then atomic_write_bytes",
     "casmm/cli.py": "os.open(os.devnull) to silence a closed stdout",
 }
