@@ -1093,14 +1093,13 @@ def callgrind_instructions(log=None, top: int = 12) -> dict:
 
     steps = Scenario.paper(1).n_steps
     with tempfile.TemporaryDirectory(prefix="casmm-callgrind-") as tmp:
-        script = Path(tmp) / "steps.py"
-        script.write_text(_CALLGRIND_SCRIPT)
+        script = ["-c", _CALLGRIND_SCRIPT]  # no file to write: the one writer rule (tests/reliability)
         # the same dict layouts in both processes; no idle BLAS threads spinning into the counts
         env = {**os.environ, "PYTHONHASHSEED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        _run_child([sys.executable, str(script), "0"], env)   # fills the cache outside valgrind
+        _run_child([sys.executable, *script, "0"], env)   # fills the cache outside valgrind
         log("  callgrind: 1 and 2 simulations in two processes under valgrind (about a minute) ...")
         procs = {k: subprocess.Popen(["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg{k}.out",
-                                      sys.executable, str(script), str(k)], env=env, stdout=subprocess.PIPE,
+                                      sys.executable, *script, str(k)], env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True) for k in (1, 2)}
         libs = {k: p.communicate()[0].strip().splitlines()[-1] for k, p in procs.items()}
         for k, p in procs.items():
