@@ -37,21 +37,20 @@ test-all: $(STAMP)
 check-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-# the paper's study, then the longer studies (each resumes from its cache). Order: the gain study
-# writes results/tuned_gains.json and gain_study.csv (read by the proved bounds, the embedded and
-# engine studies); the shipping study writes results/shipped_gains.json (read by the embedded study's
-# recommendation). The sweep here is 2,000 samples; the full 10,000 is
+# the paper's study, the six studies and the sweep, as a dependency graph on REPRODUCE_JOBS workers
+# (studies/reproduce_all.py; `--list` prints the steps and their commands): a step starts when the
+# steps whose results/ files it reads have finished. The gain study writes results/tuned_gains.json,
+# gain_study.csv and gain_study_tuned.json (read by the proved bounds, the embedded and engine
+# studies); the shipping study writes results/shipped_gains.json (read by the embedded study). Each
+# step resumes from its cache; its output goes, prefixed with its name, to the terminal and to
+# build/reproduce/STEP.log; the first failure stops the run; the wall and CPU time of every step and
+# the total are printed at the end (and written to build/reproduce/timing.md). The sweep here is
+# 2,000 samples; the full 10,000 is
 # `casmm sweep robustness-c2 --out build/sweep-robustness-c2 --report-to results --report-name sweep_full`.
 SWEEP_N ?= 2000
+REPRODUCE_JOBS ?= 2
 reproduce: $(STAMP)
-	$(PY) -m casmm reproduce --out results
-	$(PY) studies/gain_study.py --out results
-	$(PY) studies/proved_bounds.py --out results
-	$(PY) studies/shipped_gains.py --out results
-	$(PY) studies/tracking_limit.py --law-front --out results
-	$(PY) studies/embedded_study.py --out results --gains results/tuned_gains.json
-	$(PY) studies/engine_validation.py --out results
-	$(PY) -m casmm sweep robustness-c2 --n $(SWEEP_N) --out build/sweep-robustness-c2 --report-to results --quiet
+	$(PY) studies/reproduce_all.py --jobs $(REPRODUCE_JOBS) --sweep-n $(SWEEP_N)
 
 # after reproduce: every metric of the regenerated results/ against the committed ones (git show
 # $(COMPARE_REF):results/FILE), bit for bit; exclusions (timings, the Nelder-Mead baseline) are

@@ -14,6 +14,8 @@ What is *not* compared, and why (:data:`RULES`):
 * benchmark lines (any Markdown line with ``µs``) and the bookkeeping of resumable studies
   (``in N s (M runs computed, K reused ...)``, the ``N s`` of a tuning run's wall time and the
   ``N evaluations`` of the gain study's wall-time-budgeted gradient run);
+* the casmm version a study states in its header (``(casmm 0.4.0)``): a release changes it, not the
+  numbers (the committed embedded_study.md says 0.1.0 since its numbers have not moved);
 * the derivative-free (Nelder-Mead) baseline of the gain study: it runs for a fixed *wall time*,
   so its evaluations, gains and metrics depend on the machine's speed. Its rows of
   gain_study.csv (``case == "tuned-nelder-mead"``) and the lines of gain_study.md that come only
@@ -45,6 +47,9 @@ TIMING_KEYS = ("wall_s", "real_time_factor", "timestamp", "generated_utc", "elap
 #: Markdown fragments removed before comparing a line: the bookkeeping of a resumable study.
 RUN_BOOKKEEPING = (r"in \d+(?:\.\d+)? s \(\d+ runs? computed, \d+ reused[^)]*\)",)
 
+#: Markdown fragments removed before comparing a line: the package version a study's header names.
+VERSION_STAMP = (r"\(casmm \d+\.\d+\.\d+[^)\s]*\)",)
+
 #: Markdown lines skipped whole: benchmark timings.
 BENCHMARK_LINES = (r"µs",)
 
@@ -71,7 +76,7 @@ class Rules:
     skip_keys: tuple = TIMING_KEYS
     skip_rows: dict = field(default_factory=dict)
     skip_lines: tuple = BENCHMARK_LINES
-    strip: tuple = RUN_BOOKKEEPING
+    strip: tuple = RUN_BOOKKEEPING + VERSION_STAMP
 
 
 #: Per-file rules; files not listed use ``Rules()``.
@@ -80,7 +85,7 @@ RULES = {
     # the tracking-synthesis bullet of the baseline, its table rows and failure reasons; the
     # per-case sub-step list keeps its other entries; the gradient bullet loses only its wall time
     "gain_study.md": Rules(skip_lines=BENCHMARK_LINES + (r"Nelder-Mead", re.escape(NELDER_MEAD_CASE)),
-                           strip=RUN_BOOKKEEPING + (re.escape(NELDER_MEAD_CASE) + r" c\d+: \d+(?:, )?",
+                           strip=RUN_BOOKKEEPING + VERSION_STAMP + (re.escape(NELDER_MEAD_CASE) + r" c\d+: \d+(?:, )?",
                                                     r"(?<=\)), \d+(?:\.\d+)? s(?=, \d+ evaluations)",
                                                     # the gradient run stops at its 150 s wall-time budget or
                                                     # at 80 iterations: after convergence, the number of its
