@@ -652,6 +652,17 @@ def _load_keyed(name: str, so_path: Path) -> tuple[ca.Function | None, str | Non
     return (g, None) if _interface(g) == want else (None, "interface differs from its record")
 
 
+def _keyed_arguments(key, name, flags, compiler, cache_dir) -> tuple[tuple[str, ...], list[str], Path]:
+    """The checked ``flags``, the compiler and the cache folder of a caller-keyed entry."""
+    if not isinstance(key, str) or not key:
+        raise TypeError(f"key: expected a non-empty string, got {key!r}")
+    if not isinstance(name, str) or not name.isidentifier():
+        raise TypeError(f"name: expected a C identifier, got {name!r}")
+    flags = _check_flags(flags)
+    cc = _require_compiler(compiler)
+    return flags, cc, Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+
+
 def compile_keyed(key: str, build, *, name: str, flags: tuple[str, ...] = ("-O1",),
                   cache_dir: str | Path | None = None, compiler: str | None = None,
                   with_derivatives: bool = False, verbose: bool = False) -> ca.Function:
@@ -683,13 +694,7 @@ def compile_keyed(key: str, build, *, name: str, flags: tuple[str, ...] = ("-O1"
     flags, cache_dir, compiler, with_derivatives, verbose
         As in :func:`compile_function`.
     """
-    if not isinstance(key, str) or not key:
-        raise TypeError(f"key: expected a non-empty string, got {key!r}")
-    if not isinstance(name, str) or not name.isidentifier():
-        raise TypeError(f"name: expected a C identifier, got {name!r}")
-    flags = _check_flags(flags)
-    cc = _require_compiler(compiler)
-    cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    flags, cc, cache_dir = _keyed_arguments(key, name, flags, compiler, cache_dir)
     entry = cache_dir / _cache_key(f"keyed\0{name}\0{bool(with_derivatives)}\0{key}", cc, flags)
     so_path = entry / f"lib{name}.so"
 
@@ -772,13 +777,7 @@ def compile_keyed_library(key: str, build, *, name: str, extra_source: str = "",
         The library, intact and with the recorded interface; load it with ``ctypes`` or
         ``casadi.external(function_name, path)``.
     """
-    if not isinstance(key, str) or not key:
-        raise TypeError(f"key: expected a non-empty string, got {key!r}")
-    if not isinstance(name, str) or not name.isidentifier():
-        raise TypeError(f"name: expected a C identifier, got {name!r}")
-    flags = _check_flags(flags)
-    cc = _require_compiler(compiler)
-    cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    flags, cc, cache_dir = _keyed_arguments(key, name, flags, compiler, cache_dir)
     source_key = hashlib.sha256(extra_source.encode()).hexdigest()
     entry = cache_dir / _cache_key(f"library\0{name}\0{source_key}\0{bool(inputs_present)}\0{key}", cc, flags)
     so_path = entry / f"lib{name}.so"
