@@ -114,7 +114,8 @@ import casadi as ca
 from casmm.errors import CompileError
 from casmm.store import cache_dir
 
-__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "compile_keyed_library", "without_input_tests", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
+__all__ = ["EXACT_FLAGS", "compile_function", "compile_keyed", "compile_keyed_library", "without_input_tests", "longest_function_lines",
+           "EXACT_FLAGS_LARGE", "LARGE_FUNCTION_LINES", "function_key", "compiler_available", "default_cache_dir", "CompileError", "DamagedCacheWarning",
            "STALE_TMP_S"]
 
 logger = logging.getLogger(__name__)
@@ -123,13 +124,21 @@ logger = logging.getLogger(__name__)
 #: host's vector instructions (-march=native; such libraries are keyed on the CPU below), no fused
 #: multiply-adds (-ffp-contract=off) and no fast-math, so results are bit-identical to -O1
 #: (tested on the paper's closed loop); -fno-semantic-interposition lets gcc inline and call the
-#: library's exported functions directly under -fPIC; -fno-math-errno and -fno-trapping-math
-#: change no value (errno and FP traps are not used: sqrt becomes one instruction, a division may
-#: be computed before the branch that needs it) and took the batched run from 0.79 to 0.77 of casmm
-#: 0.4's CPU per run (interleaved, this machine). The simulator's compiled runs and
+#: library's exported functions directly under -fPIC. -fno-math-errno -fno-trapping-math (value-neutral,
+#: the batched run 0.79 -> 0.77 of 0.4's CPU per run, within noise) were tried and dropped: with them
+#: gcc took 181 s even at -O1 on an 82,000-line generated function (11.6 s without). The simulator's compiled runs and
 #: BatchSimulator use them (docs/simulation.md, "Batched runs and speed").
-EXACT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
-                                 "-fno-semantic-interposition")
+EXACT_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition")
+
+#: :data:`EXACT_FLAGS` at -O1: the same value-neutral options (no contraction, no fast-math), so the
+#: same numbers, for generated code whose functions are too long for -O2/-O3 to be worth it: an
+#: 82,000-line function (an unrolled adjoint chunk of the sampled objective) took 169 s of gcc at
+#: -O2 and 11.6 s at -O1 (2026-12-24, this machine).
+EXACT_FLAGS_LARGE: tuple[str, ...] = ("-O1", "-march=native", "-ffp-contract=off")
+
+#: A generated C function longer than this many lines makes :func:`compile_function` use its
+#: ``large_flags`` (the closed-loop stage is ~1,600 lines; the sampled gradients 14,000-82,000).
+LARGE_FUNCTION_LINES = 10_000
 
 #: Compilers tried, in order, when neither ``compiler=`` nor ``$CC`` is given.
 DEFAULT_COMPILERS = ("cc", "gcc", "clang")
@@ -512,7 +521,7 @@ def _build(name: str, source: str, cc: list[str], flags: tuple[str, ...], cache_
 
 def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache_dir: str | Path | None = None,
                      compiler: str | None = None, with_derivatives: bool = False,
-                     verbose: bool = False) -> ca.Function:
+                     verbose: bool = False, large_flags: tuple[str, ...] | None = None) -> ca.Function:
     """Compile ``f`` to C and return it as a ``casadi.Function`` (cached on disk).
 
     Parameters
@@ -532,6 +541,10 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
         the result (see module docstring).
     verbose : bool
         Report cache hits, the compiler command and timings on stderr.
+    large_flags : tuple of str, optional
+        Flags used instead of ``flags`` when one generated C function is longer than
+        :data:`LARGE_FUNCTION_LINES` lines (e.g. :data:`EXACT_FLAGS_LARGE`): gcc's -O2/-O3 passes
+        grow superlinearly with a function's size.
 
     Returns
     -------
@@ -556,6 +569,8 @@ def compile_function(f: ca.Function, *, flags: tuple[str, ...] = ("-O1",), cache
     cc = _require_compiler(compiler)
     cache_dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     source = _c_source(f, derivs, jac_sparsity)
+    if large_flags is not None and longest_function_lines(source) > LARGE_FUNCTION_LINES:
+        flags = _check_flags(large_flags)
     key = _cache_key(source, cc, flags)
     entry = cache_dir / key
     so_path = entry / f"lib{f.name()}.so"
@@ -723,6 +738,18 @@ def function_key(f: ca.Function) -> str:
 # an input load as CasADi generates it, and an input pointer set to NULL for a call it makes
 _INPUT_LOAD = re.compile(r"\barg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
 _NULL_INPUT = re.compile(r"\barg\d*\[\d+\]\s*=\s*0\s*;")
+
+
+def longest_function_lines(source: str) -> int:
+    """Lines of the longest top-level C function in ``source`` (CasADi writes each as ``static int
+    casadi_fN(...) {`` ... ``}`` at column 0)."""
+    longest, start = 0, None
+    for i, line in enumerate(source.splitlines()):
+        if start is None and line.endswith("{") and line[:1].isalpha() and "(" in line:
+            start = i
+        elif start is not None and line == "}":
+            longest, start = max(longest, i - start), None
+    return longest
 
 
 def without_input_tests(source: str) -> str:

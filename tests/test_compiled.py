@@ -575,3 +575,14 @@ def test_native_flags_key_on_the_cpu(monkeypatch):
     monkeypatch.setattr(cm, "_cpu_identity", lambda: "another cpu")
     assert cm._cache_key("src", cc, ("-O3", "-march=native")) != a          # another host: another entry
     assert cm._cache_key("src", cc, ("-O1",)) == cm._cache_key("src", cc, ("-O1",))
+
+
+def test_longest_function_lines_picks_the_long_generated_function():
+    """compile_function's large_flags trigger: the longest top-level function of a generated source."""
+    from casmm.compiled import LARGE_FUNCTION_LINES, longest_function_lines
+
+    body = "\n".join(f"  a{i}=a{i - 1}+1.;" for i in range(1, 40))
+    src = ("static int casadi_f0(const casadi_real** arg) {\n  a0=1.;\n}\n"
+           f"static int casadi_f1(const casadi_real** arg) {{\n{body}\n}}\n")
+    assert longest_function_lines(src) == 40
+    assert LARGE_FUNCTION_LINES > 1600  # the closed-loop stage (~1,600 lines) keeps -O3

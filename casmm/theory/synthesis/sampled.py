@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from casmm.compiled import EXACT_FLAGS, compile_function, compiler_available
+from casmm.compiled import EXACT_FLAGS, EXACT_FLAGS_LARGE, compile_function, compiler_available
 from casmm.control.gains import Gains, gain_vector
 from casmm.control.robust import RobustController
 from casmm.errors import ConfigError
@@ -447,8 +447,10 @@ class SampledProblem:
                                   peak_gradient=peak, spec=self.setup.spec)
             if self.setup.backend == "compiled":
                 # EXACT_FLAGS: -O3 -march=native without FP contraction, bit-identical to -O1 (the
-                # loop's own libraries use them too); the adjoint sweep is ~35 % faster with them
-                f = compile_function(f, flags=EXACT_FLAGS)
+                # loop's own libraries use them too); the adjoint sweep is ~35 % faster with them.
+                # A source with a very long function (an unrolled adjoint chunk) compiles at -O1
+                # instead, the same numbers: 169 s of gcc at -O2 against 11.6 s for 82,000 lines
+                f = compile_function(f, flags=EXACT_FLAGS, large_flags=EXACT_FLAGS_LARGE)
             self._funs[key] = f
         return self._funs[key]
 
