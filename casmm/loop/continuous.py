@@ -440,8 +440,11 @@ class ClosedLoop:
         C instead, which skips CasADi's per-step call overhead).
         """
         modes.check_mode("backend", backend, BACKENDS)
-        if backend == "vm":
-            return self.horizon
+        return self.horizon if backend == "vm" else self._compiled_horizon_function
+
+    @functools.cached_property
+    def _compiled_horizon_function(self) -> ca.Function:
+        # built once per loop: the compiled step and reference mapped in CasADi
         step_c = self.runner.step_lib.functions["casmm_step_r"]
         ref_c = self._reference_library.functions["casmm_reference"]
         X, T = ca.MX.sym("x", self.n_x), ca.MX.sym("t")
